@@ -1,0 +1,1 @@
+"""recon: shared core (fields, extraction, post-processing, IO) and the `recon` CLI."""

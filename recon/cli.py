@@ -1,0 +1,144 @@
+"""The ``recon`` command line: one verb per job, each a dataclass with ``main()``.
+
+This is the one module that knows every package; it only parses and dispatches.
+Heavy imports happen inside ``main()`` so that ``recon --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional, Sequence
+
+from .cliargs import add_dataclass_arguments, dataclass_from_args, describe
+from .errors import ReconError
+from .extract import ExtractConfig
+from .post import PostConfig
+
+__all__ = ["main", "ExtractCommand"]
+
+
+@dataclass
+class ExtractCommand:
+    """Extract a mesh from a field (built-in shape or mesh file) and write it."""
+
+    field_spec: str = field(
+        metadata={
+            "help": "the field: sphere, box, torus, capsules (a 1.8 m stick figure) or mesh:PATH",
+            "flag": "--field",
+            "metavar": "FIELD",
+        }
+    )
+    output: Path = field(metadata={"help": "output mesh (.obj, .ply or .glb)", "aliases": ("-o",)})
+    extract: ExtractConfig = field(default_factory=ExtractConfig, metadata={"group": "extraction"})
+    post: PostConfig = field(default_factory=PostConfig, metadata={"group": "post-processing"})
+    bounds: Optional[tuple[float, float, float, float, float, float]] = field(
+        default=None,
+        metadata={"help": "override the field's box: XMIN YMIN ZMIN XMAX YMAX ZMAX in metres", "metavar": "M"},
+    )
+    stats: Optional[Path] = field(default=None, metadata={"help": "write a JSON record of the run here"})
+    force: bool = field(default=False, metadata={"help": "overwrite existing output files"})
+
+    def main(self) -> int:
+        from .field import Bounds, field_from_spec
+        from .io import check_output_path, write_json, write_mesh
+        from .post import postprocess
+
+        # Check every output before any heavy work, so a typo costs nothing.
+        check_output_path(self.output, force=self.force)
+        if self.stats is not None:
+            check_output_path(self.stats, force=self.force, suffixes=(".json",))
+        bounds = None
+        if self.bounds is not None:
+            bounds = Bounds(tuple(self.bounds[:3]), tuple(self.bounds[3:]))
+        fld = field_from_spec(self.field_spec, bounds)
+        from .extract import Extractor
+
+        result = Extractor(self.extract).extract(fld)
+        mesh, report = postprocess(result.mesh, self.post)
+        watertight = bool(mesh.is_watertight)
+        write_mesh(mesh, self.output, force=self.force)
+        s = result.stats
+        print(
+            f"wrote {self.output}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces, "
+            f"watertight={watertight}; {s.mode} {s.resolution}: {s.evaluations} evaluations "
+            f"({100 * s.evaluated_fraction:.2f}% of dense), {s.seconds:.2f} s"
+        )
+        if self.stats is not None:
+            record = {
+                **s.to_dict(),
+                "vertices": len(mesh.vertices),
+                "faces": len(mesh.faces),
+                "watertight": watertight,
+                "extraction_vertices": s.vertices,
+                "extraction_faces": s.faces,
+                "field": fld.describe(),
+                "post": report.to_dict(),
+                "output": str(self.output),
+            }
+            write_json(record, self.stats, force=self.force)
+        return 0
+
+
+@dataclass
+class BenchExtractCommand:
+    """Benchmark adaptive vs dense extraction on a posed anny body (JSON + PNG chart)."""
+
+    output_dir: Path = field(
+        default=Path("out/bench_extract"), metadata={"help": "folder for bench_extract.json and the chart"}
+    )
+    resolutions: tuple[int, ...] = field(default=(128, 256, 512), metadata={"help": "grid resolutions to run"})
+    dense_max: int = field(
+        default=512, metadata={"help": "run the dense reference only up to this resolution (it is slow)"}
+    )
+    coarse_resolution: int = field(default=32, metadata={"help": "adaptive: blocks along the longest axis"})
+    pose: str = field(default="a-pose", metadata={"help": "body pose preset"})
+    force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+
+    def main(self) -> int:
+        from eval.bench_extract import run_bench_extract
+
+        return run_bench_extract(self)
+
+
+VERBS: dict[str, type] = {"extract": ExtractCommand}
+BENCH_VERBS: dict[str, type] = {"extract": BenchExtractCommand}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="recon",
+        description="Reconstruct clothed people as 3D meshes through implicit fields.",
+    )
+    sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
+    for name, cls in VERBS.items():
+        p = sub.add_parser(name, help=describe(cls), description=describe(cls))
+        add_dataclass_arguments(p, cls)
+        p.set_defaults(command_cls=cls)
+    bench = sub.add_parser("bench", help="Benchmarks that print figures and write JSON + a chart.")
+    bsub = bench.add_subparsers(dest="bench_verb", metavar="BENCH", required=True)
+    for name, cls in BENCH_VERBS.items():
+        p = bsub.add_parser(name, help=describe(cls), description=describe(cls))
+        add_dataclass_arguments(p, cls)
+        p.set_defaults(command_cls=cls)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    ns = parser.parse_args(argv)
+    try:
+        command = dataclass_from_args(ns.command_cls, ns)
+        return int(command.main() or 0)
+    except ReconError as exc:
+        print(f"recon: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("recon: interrupted; no partial output was left behind", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
