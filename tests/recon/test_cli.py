@@ -1,0 +1,105 @@
+"""`recon` CLI smoke tests: verbs, outputs, stats record and clear errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+from recon.cli import main
+from recon.io import read_mesh
+
+
+def test_help_lists_verbs(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "extract" in out and "bench" in out and "Extract a mesh from a field" in out
+
+
+def test_console_module_runs():
+    proc = subprocess.run([sys.executable, "-m", "recon.cli", "extract", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0
+    assert "--resolution" in proc.stdout and "--smooth" in proc.stdout and "--stats" in proc.stdout
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".obj", ".glb"])
+def test_extract_writes_mesh_and_stats(tmp_path, suffix, capsys):
+    out, stats = tmp_path / f"torus{suffix}", tmp_path / "stats.json"
+    rc = main(["extract", "--field", "torus", "--resolution", "48", "-o", str(out), "--stats", str(stats)])
+    assert rc == 0
+    mesh = read_mesh(out)
+    assert mesh.is_watertight and mesh.volume > 0
+    record = json.loads(stats.read_text())
+    for key in ("evaluations", "dense_evaluations", "seconds", "vertices", "faces", "watertight"):
+        assert key in record
+    # isotropic grid over the torus' flat box: 48 points along the longest axes
+    assert record["grid_shape"][0] == record["grid_shape"][2] == 48 and record["grid_shape"][1] < 48
+    assert record["dense_evaluations"] == int(np.prod(record["grid_shape"]))
+    assert record["watertight"] is True and record["faces"] == len(mesh.faces)
+    assert record["evaluations"] < record["dense_evaluations"]
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_extract_dense_with_post_processing(tmp_path):
+    out, stats = tmp_path / "s.ply", tmp_path / "s.json"
+    rc = main(["extract", "--field", "sphere", "--resolution", "40", "--dense", "--smooth", "taubin",
+               "--decimate-faces", "2000", "-o", str(out), "--stats", str(stats)])  # fmt: skip
+    assert rc == 0
+    record = json.loads(stats.read_text())
+    assert record["mode"] == "dense" and record["evaluations"] == record["dense_evaluations"] == 40**3
+    assert abs(record["faces"] - 2000) <= 20 and record["watertight"]
+    assert [s["name"] for s in record["post"]["steps"]][-1] in ("normals", "compute_normals", "reorient")
+
+
+def test_mesh_field_round_trip(tmp_path):
+    src = tmp_path / "sphere.ply"
+    trimesh.creation.icosphere(subdivisions=3, radius=0.4).export(src)
+    out = tmp_path / "re.ply"
+    assert main(["extract", "--field", f"mesh:{src}", "--resolution", "48", "-o", str(out)]) == 0
+    r = np.linalg.norm(read_mesh(out).vertices, axis=1)
+    assert abs(np.median(r) - 0.4) < 0.01
+
+
+def test_existing_output_is_not_overwritten(tmp_path, capsys):
+    out = tmp_path / "x.ply"
+    out.write_bytes(b"precious")
+    assert main(["extract", "--field", "sphere", "--resolution", "16", "-o", str(out)]) == 2
+    assert out.read_bytes() == b"precious"
+    assert "--force" in capsys.readouterr().err
+    assert main(["extract", "--field", "sphere", "--resolution", "16", "-o", str(out), "--force"]) == 0
+    assert read_mesh(out).is_watertight
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--field", "cone"], "expected one of sphere, box, torus, capsules or mesh:PATH"),
+        (["--field", "sphere", "--level", "3"], "lies outside the field's value range"),
+        (["--field", "sphere", "--bounds", "0", "0", "0", "1", "0", "1"], "zero-volume"),
+        (["--field", "sphere", "--bounds", "2", "2", "2", "3", "3", "3"], "no surface in its bounds"),
+        (["--field", "sphere", "--resolution", "3"], "resolution: expected an integer >= 8"),
+        (["--field", "sphere", "--dense", "--resolution", "300", "--memory-limit-gb", "0.01"], "needs about"),
+    ],
+)
+def test_bad_input_messages(tmp_path, capsys, args, message):
+    out = tmp_path / "o.ply"
+    assert main(["extract", *args, "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("recon: error:") and message in err
+    assert not out.exists()
+
+
+def test_unreadable_mesh_file(tmp_path, capsys):
+    bad = tmp_path / "bad.ply"
+    bad.write_bytes(b"not a mesh at all")
+    assert main(["extract", "--field", f"mesh:{bad}", "-o", str(tmp_path / "o.ply")]) == 2
+    assert str(bad) in capsys.readouterr().err
+
+
+def test_bad_output_suffix(tmp_path, capsys):
+    assert main(["extract", "--field", "sphere", "-o", str(tmp_path / "o.stl")]) == 2
+    assert ".obj" in capsys.readouterr().err
