@@ -229,22 +229,25 @@ def _marching_cubes(vol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return verts.astype(np.float64), faces[:, ::-1].astype(np.int64)
 
 
-def _weld(verts: np.ndarray, faces: np.ndarray, padded_shape: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+def _weld(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Merge vertices computed on the same grid edge by different blocks.
 
-    Every marching-cubes vertex lies on one grid edge (two integer coordinates, one
-    fractional) or, degenerately, on a grid point; that identity is exact, unlike
-    the float position, so it is the key."""
+    A marching-cubes vertex lies on one grid edge (two integer coordinates, one
+    fractional), degenerately on a grid point, or (Lewiner's extra vertex for some
+    ambiguous cases) inside one cell. That identity is exact, unlike the float
+    position, so it is the key: edge vertices shared by neighbouring blocks merge,
+    and an in-cell vertex, made by its cell alone, stays unique."""
     base = np.floor(verts)
     frac = verts != base
     nfrac = frac.sum(1)
-    if (nfrac > 1).any():  # pragma: no cover - would be a scikit-image bug
-        raise RuntimeError("marching cubes produced a vertex off the grid edges")
-    axis = np.where(nfrac == 1, np.argmax(frac, axis=1), 3)
+    code = np.where(nfrac == 1, np.argmax(frac, axis=1), np.where(nfrac == 0, 3, 4))
     b = base.astype(np.int64)
-    lin = (b[:, 0] * padded_shape[1] + b[:, 1]) * padded_shape[2] + b[:, 2]
-    keys = lin * 4 + axis
-    uniq, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    if len(b) == 0:
+        return verts, faces
+    dims = b.max(0) + 1
+    lin = (b[:, 0] * dims[1] + b[:, 1]) * dims[2] + b[:, 2]
+    keys = lin * 5 + code
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
     faces = inverse.reshape(-1)[faces]
     keep = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
     return verts[first], faces[keep]
@@ -583,11 +586,11 @@ class Extractor:
         t0 = time.perf_counter()
         with PeakMemory() as mem:
             if cfg.dense:
-                verts, faces, sign, evaluated = self._dense(field, grid, level, limit, stats, watch, keep_grid)
+                verts, faces, grids = self._dense(field, grid, level, limit, stats, watch)
             else:
-                verts, faces, sign, evaluated = self._adaptive(field, grid, level, limit, stats, watch, keep_grid)
+                verts, faces, grids = self._adaptive(field, grid, level, limit, stats, watch)
             with watch("weld"):
-                verts, faces = _weld(verts, faces, tuple(s + 2 for s in grid.shape))
+                verts, faces = _weld(verts, faces)
                 mesh = _to_mesh(grid, verts, faces)
         stats.seconds = time.perf_counter() - t0
         stats.stage_seconds = watch.to_dict()
@@ -599,6 +602,9 @@ class Extractor:
                 "marching cubes found no surface: the field's sign changes only between samples that "
                 "produce no triangle; raise --resolution"
             )
+        # Dense inside/outside grids for tests and benchmarks, built after the memory
+        # measurement so that they do not count against the extraction itself.
+        sign, evaluated = grids() if keep_grid else (None, None)
         return Extraction(mesh, stats, grid, sign, evaluated)
 
     def _eval_fn(self, field, grid, level, stats, watch):
@@ -610,7 +616,7 @@ class Extractor:
 
         return fn
 
-    def _dense(self, field, grid, level, limit, stats, watch, keep_grid):
+    def _dense(self, field, grid, level, limit, stats, watch):
         need = grid.num_points * 4 * 3 + self.config.chunk_size * 64  # values, padded copy, MC work
         if need > limit:
             raise ResourceError(
@@ -651,11 +657,9 @@ class Extractor:
         del values
         with watch("marching_cubes"):
             verts, faces = _marching_cubes(_pad_virtual(g))
-        if not keep_grid:
-            return verts, faces, None, None
-        return verts, faces, g > 0, np.ones(grid.shape, bool)
+        return verts, faces, lambda: (g > 0, np.ones(grid.shape, bool))
 
-    def _adaptive(self, field, grid, level, limit, stats, watch, keep_grid):
+    def _adaptive(self, field, grid, level, limit, stats, watch):
         cfg = self.config
         cells = max(grid.shape) + 1  # padded cells along the longest axis
         block = 1 << max(0, int(round(math.log2(max(cells / cfg.coarse_resolution, 1.0)))))
@@ -693,11 +697,11 @@ class Extractor:
                 to_alloc = sb.faces_disagree(arr, lattice_sign)
         stats.refinement_rounds = rounds
         stats.blocks_allocated = sb.count
+        # Every evaluation ran inside the "refine" stage: report its bookkeeping alone.
+        watch.seconds["refine"] -= watch.seconds["evaluate"]
         with watch("marching_cubes"):
             verts, faces = sb.mesh_blocks()
-        if not keep_grid:
-            return verts, faces, None, None
-        return verts, faces, sb.sign_grid(lattice_sign), sb.evaluated_grid()
+        return verts, faces, lambda: (sb.sign_grid(lattice_sign), sb.evaluated_grid())
 
 
 def _unsigned(g: np.ndarray, level: float, inside_above: bool) -> np.ndarray:
