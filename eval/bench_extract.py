@@ -74,6 +74,25 @@ def _row(result, mode: str) -> dict:
     }
 
 
+def _outside_guarantee(adaptive, dense) -> int:
+    """Differing samples that lie in an inside/outside component holding an evaluated
+    sample: the adaptive guarantee says there are none (see docs/EXTRACTION.md)."""
+    import scipy.ndimage as ndi
+
+    wrong = adaptive.sign_grid != dense.sign_grid
+    if not wrong.any():
+        return 0
+    count = 0
+    for side in (True, False):
+        labels, _ = ndi.label(dense.sign_grid == side)
+        hit = np.unique(labels[wrong & (dense.sign_grid == side)])
+        seen = np.unique(labels[adaptive.evaluated_grid & (dense.sign_grid == side)])
+        bad = np.intersect1d(hit, seen)
+        count += int(np.isin(labels[wrong], bad[bad > 0]).sum())
+        del labels
+    return count
+
+
 def run_bench_extract(cmd) -> int:
     out_dir = Path(cmd.output_dir)
     if not out_dir.is_dir():
@@ -98,6 +117,7 @@ def run_bench_extract(cmd) -> int:
             dense = Extractor(ExtractConfig(resolution=res, dense=True)).extract(field, keep_grid=True)
             row["dense"] = _row(dense, "dense")
             row["sign_mismatches"] = int((adaptive.sign_grid != dense.sign_grid).sum())
+            row["mismatches_outside_guarantee"] = _outside_guarantee(adaptive, dense)
             row["chamfer_adaptive_vs_dense_cm"] = chamfer_cm(adaptive.mesh, dense.mesh)
             row["speedup"] = dense.stats.seconds / adaptive.stats.seconds
             del dense
@@ -113,6 +133,7 @@ def run_bench_extract(cmd) -> int:
             d = row["dense"]
             line += (
                 f" | dense: {d['seconds']:7.2f} s  peak {d['peak_rss_gb']:.2f} GB | mismatches {row['sign_mismatches']}"
+                f" ({row['mismatches_outside_guarantee']} outside the guarantee)"
                 f"  chamfer {row['chamfer_adaptive_vs_dense_cm']:.2e} cm"
             )
         print(line, flush=True)
