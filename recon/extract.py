@@ -46,6 +46,7 @@ neighbouring blocks agree) and welded exactly by grid-edge identity.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass, field as dc_field
 from typing import Optional
@@ -632,7 +633,7 @@ class Extractor:
         # Evaluate slab by slab so the coordinates of the full grid never exist at once.
         slabs = max(1, self.config.chunk_size // plane)
         bar = None
-        if self.config.progress or (self.config.progress is None and grid.num_points > 1 << 24):
+        if self.config.progress or (self.config.progress is None and grid.num_points > 1 << 24 and sys.stderr.isatty()):
             from tqdm import tqdm
 
             bar = tqdm(total=grid.num_points, desc="dense grid", unit="pt", unit_scale=True, leave=False)

@@ -1,0 +1,194 @@
+"""Headless CPU renderer: ray casting with open3d's ``RaycastingScene`` (no OpenGL).
+
+One ray per pixel centre (see :mod:`recon.camera`), first hit only. Passes:
+
+* ``mask``: (H, W) bool, True where a ray hits the mesh;
+* ``depth``: (H, W) float32 camera-frame ``z`` of the hit in metres, 0 on background;
+* ``normal``: (H, W, 3) float32 camera-frame unit normals interpolated from smooth
+  (area-weighted) vertex normals, zeros on background (show as ``(n + 1) / 2``);
+* ``albedo``: (H, W, 3) float32 in [0, 1], vertex colours interpolated (grey if none);
+* ``rgb``: (H, W, 3) float32 in [0, 1], Lambertian shading of the albedo under a
+  :class:`Lighting` (ambient + directional lights, or 2nd-order spherical harmonics),
+  over a background (plain colour or an image).
+
+Build a :class:`Renderer` once per mesh to render many views; :func:`render` is
+the one-shot form.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import numpy as np
+import trimesh
+
+from .camera import Camera
+from .errors import InputError, require
+
+__all__ = ["PASSES", "Lighting", "Renderer", "render", "normal_to_image"]
+
+PASSES = ("mask", "depth", "normal", "albedo", "rgb")
+
+
+@dataclass
+class Lighting:
+    """Lambertian lighting in world coordinates.
+
+    ``ambient`` (3,) RGB; ``directions`` (K, 3) unit vectors *towards* the lights with
+    ``colors`` (K, 3); or ``sh`` (9, 3): 2nd-order real spherical-harmonics irradiance
+    coefficients (Ramamoorthi & Hanrahan), used instead of the lights when given."""
+
+    ambient: np.ndarray = field(default_factory=lambda: np.full(3, 0.35))
+    directions: np.ndarray = field(default_factory=lambda: np.array([[0.3, 0.6, 0.75]]))
+    colors: np.ndarray = field(default_factory=lambda: np.full((1, 3), 0.75))
+    sh: Optional[np.ndarray] = None
+
+    def __post_init__(self) -> None:
+        self.ambient = np.asarray(self.ambient, np.float64).reshape(3)
+        self.directions = np.asarray(self.directions, np.float64).reshape(-1, 3)
+        self.colors = np.asarray(self.colors, np.float64).reshape(-1, 3)
+        if len(self.directions) != len(self.colors):
+            raise InputError(
+                f"lighting: {len(self.directions)} light directions but {len(self.colors)} colours"
+            )
+        norms = np.linalg.norm(self.directions, axis=1, keepdims=True)
+        if (norms < 1e-12).any():
+            raise InputError("lighting: light directions must be non-zero vectors")
+        self.directions = self.directions / norms
+        if self.sh is not None:
+            self.sh = np.asarray(self.sh, np.float64).reshape(9, 3)
+
+    @classmethod
+    def random(cls, rng: np.random.Generator, *, use_sh: bool = False) -> "Lighting":
+        """A plausible random light: one or two directional lights from the upper front
+        hemisphere plus ambient, or random low-frequency SH."""
+        if use_sh:
+            sh = np.zeros((9, 3))
+            sh[0] = rng.uniform(0.7, 1.1)
+            sh[1:4] = rng.normal(0, 0.25, (3, 1)) * np.ones(3)
+            sh[4:] = rng.normal(0, 0.08, (5, 1)) * np.ones(3)
+            return cls(sh=sh)
+        k = int(rng.integers(1, 3))
+        az = rng.uniform(-np.pi, np.pi, k)
+        el = rng.uniform(0.1, 1.2, k)
+        dirs = np.stack([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)], 1)
+        warm = rng.uniform(0.9, 1.1, (k, 3))
+        return cls(
+            ambient=np.full(3, rng.uniform(0.2, 0.45)),
+            directions=dirs,
+            colors=warm * rng.uniform(0.5, 0.9, (k, 1)) / k,
+        )
+
+    def irradiance(self, normals: np.ndarray) -> np.ndarray:
+        """World normals (N, 3) → RGB irradiance (N, 3)."""
+        if self.sh is not None:
+            x, y, z = normals[:, 0], normals[:, 1], normals[:, 2]
+            basis = np.stack(
+                [np.ones_like(x), y, z, x, x * y, y * z, 3 * z**2 - 1, x * z, x**2 - y**2], 1
+            )
+            return np.clip(basis @ self.sh, 0, None)
+        lam = np.clip(normals @ self.directions.T, 0, None)  # (N, K)
+        return self.ambient + lam @ self.colors
+
+
+def normal_to_image(normal: np.ndarray, mask: np.ndarray, background: float = 1.0) -> np.ndarray:
+    """Camera-frame normals (H, W, 3) → the usual ``(n + 1) / 2`` picture, float32 in
+    [0, 1], ``background`` (white by default) where ``mask`` is False."""
+    img = (normal + 1.0) / 2.0
+    img[~mask] = background
+    return img.astype(np.float32)
+
+
+class Renderer:
+    """Ray-casting renderer for one triangle mesh (world metres)."""
+
+    def __init__(self, mesh: trimesh.Trimesh) -> None:
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            raise InputError("render: expected a non-empty triangle mesh (trimesh.Trimesh with faces)")
+        v = np.asarray(mesh.vertices, np.float64)
+        if not np.isfinite(v).all():
+            raise InputError("render: mesh vertices contain NaN or inf")
+        o3d = require("open3d", "rendering")
+        self._o3d = o3d
+        self.vertices = v
+        self.faces = np.asarray(mesh.faces, np.int64)
+        self.vertex_normals = np.asarray(mesh.vertex_normals, np.float64)
+        colors = getattr(mesh.visual, "vertex_colors", None) if mesh.visual.kind == "vertex" else None
+        self.vertex_albedo = (
+            np.asarray(colors, np.float64)[:, :3] / 255.0 if colors is not None else np.full((len(v), 3), 0.7)
+        )
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(
+            o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(self.faces.astype(np.uint32))
+        )
+
+    def render(
+        self,
+        camera: Camera,
+        passes: Sequence[str] = ("mask", "depth", "normal"),
+        *,
+        lighting: Lighting | None = None,
+        background: np.ndarray | Sequence[float] | None = None,
+    ) -> dict[str, np.ndarray]:
+        """Render ``passes`` (a subset of :data:`PASSES`) seen by ``camera``.
+
+        ``background`` for ``rgb``: an RGB triple in [0, 1] or an (H, W, 3) image
+        (default white)."""
+        unknown = [p for p in passes if p not in PASSES]
+        if unknown:
+            raise InputError(f"render: unknown pass {unknown[0]!r}; expected some of {', '.join(PASSES)}")
+        H, W = camera.height, camera.width
+        origins, dirs = camera.rays()
+        rays = np.concatenate([origins, dirs], 1).astype(np.float32)
+        hit = self.scene.cast_rays(self._o3d.core.Tensor(rays))
+        t = hit["t_hit"].numpy()
+        mask = np.isfinite(t)
+        out: dict[str, np.ndarray] = {}
+        if "mask" in passes:
+            out["mask"] = mask.reshape(H, W)
+        if "depth" in passes:
+            depth = np.zeros(H * W, np.float32)
+            depth[mask] = (origins[mask] @ camera.R[2] + camera.t[2] + t[mask] * (dirs[mask] @ camera.R[2]))
+            out["depth"] = depth.reshape(H, W)
+        need_attr = any(p in passes for p in ("normal", "albedo", "rgb"))
+        if need_attr:
+            prim = hit["primitive_ids"].numpy()[mask].astype(np.int64)
+            uv = hit["primitive_uvs"].numpy()[mask].astype(np.float64)
+            # open3d's barycentrics: hit = (1 - u - v)·v0 + u·v1 + v·v2
+            bary = np.concatenate([1.0 - uv.sum(1, keepdims=True), uv], 1)  # (M, 3)
+            tri = self.faces[prim]  # (M, 3)
+
+            def interp(attr: np.ndarray) -> np.ndarray:
+                return np.einsum("mk,mkc->mc", bary, attr[tri])
+
+        world_n = None
+        if "normal" in passes or "rgb" in passes:
+            world_n = interp(self.vertex_normals)
+            world_n /= np.clip(np.linalg.norm(world_n, axis=1, keepdims=True), 1e-12, None)
+        if "normal" in passes:
+            normal = np.zeros((H * W, 3), np.float32)
+            normal[mask] = world_n @ camera.R.T
+            out["normal"] = normal.reshape(H, W, 3)
+        albedo_fg = interp(self.vertex_albedo) if ("albedo" in passes or "rgb" in passes) else None
+        if "albedo" in passes:
+            albedo = np.zeros((H * W, 3), np.float32)
+            albedo[mask] = albedo_fg
+            out["albedo"] = albedo.reshape(H, W, 3)
+        if "rgb" in passes:
+            light = lighting or Lighting()
+            bg = np.ones(3) if background is None else np.asarray(background, np.float64)
+            if bg.shape == (3,):
+                rgb = np.broadcast_to(bg, (H * W, 3)).astype(np.float32).copy()
+            elif bg.shape == (H, W, 3):
+                rgb = bg.reshape(H * W, 3).astype(np.float32).copy()
+            else:
+                raise InputError(f"render: background must be an RGB triple or an ({H}, {W}, 3) image, got {bg.shape}")
+            rgb[mask] = np.clip(albedo_fg * light.irradiance(world_n), 0, 1)
+            out["rgb"] = rgb.reshape(H, W, 3)
+        return out
+
+
+def render(mesh: trimesh.Trimesh, camera: Camera, passes: Sequence[str] = ("mask", "depth", "normal"), **kw):
+    """One-shot :meth:`Renderer.render`."""
+    return Renderer(mesh).render(camera, passes, **kw)
