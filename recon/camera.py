@@ -249,9 +249,12 @@ class OrthographicCamera(_Extrinsics):
         return self.camera_to_world(np.concatenate([xy, depth[:, None]], 1))
 
     def rays(self, uv=None) -> tuple[np.ndarray, np.ndarray]:
+        """World ray origins on the plane ``z_cam = 0`` and the shared direction (N, 3)."""
         uv = self.pixel_centers() if uv is None else _pixels(uv)
-        origins = self.unproject(uv, np.zeros(len(uv)))
-        return origins, np.broadcast_to(self.forward, origins.shape).copy()
+        xy = (uv - np.array([self.cx, self.cy])) / self.scale
+        # X = R^T (x_cam - t) with x_cam = (x, y, 0), written out to avoid an (N, 3) temporary
+        origins = xy @ self.R[:2] - self.t @ self.R
+        return origins, np.broadcast_to(self.forward, origins.shape)
 
     def to_dict(self) -> dict:
         return {

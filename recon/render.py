@@ -113,10 +113,10 @@ class Renderer:
         self._o3d = o3d
         self.vertices = v
         self.faces = np.asarray(mesh.faces, np.int64)
-        self.vertex_normals = np.asarray(mesh.vertex_normals, np.float64)
+        self.vertex_normals = np.asarray(mesh.vertex_normals, np.float32)
         colors = getattr(mesh.visual, "vertex_colors", None) if mesh.visual.kind == "vertex" else None
         self.vertex_albedo = (
-            np.asarray(colors, np.float64)[:, :3] / 255.0 if colors is not None else np.full((len(v), 3), 0.7)
+            (np.asarray(colors, np.float32)[:, :3] / 255.0 if colors is not None else np.full((len(v), 3), 0.7, np.float32))
         )
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(
@@ -140,27 +140,30 @@ class Renderer:
             raise InputError(f"render: unknown pass {unknown[0]!r}; expected some of {', '.join(PASSES)}")
         H, W = camera.height, camera.width
         origins, dirs = camera.rays()
-        rays = np.concatenate([origins, dirs], 1).astype(np.float32)
-        hit = self.scene.cast_rays(self._o3d.core.Tensor(rays))
+        rays = np.empty((len(origins), 6), np.float32)
+        rays[:, :3], rays[:, 3:] = origins, dirs
+        hit = self.scene.cast_rays(self._o3d.core.Tensor.from_numpy(rays))
         t = hit["t_hit"].numpy()
         mask = np.isfinite(t)
+        fg = np.flatnonzero(mask)
         out: dict[str, np.ndarray] = {}
         if "mask" in passes:
             out["mask"] = mask.reshape(H, W)
         if "depth" in passes:
+            # camera z of origin + t·direction (origins lie on the camera's z = 0 plane
+            # for orthographic cameras, at its centre for pinhole ones)
+            zc = camera.R[2].astype(np.float32)
             depth = np.zeros(H * W, np.float32)
-            depth[mask] = (origins[mask] @ camera.R[2] + camera.t[2] + t[mask] * (dirs[mask] @ camera.R[2]))
+            depth[fg] = rays[fg, :3] @ zc + np.float32(camera.t[2]) + t[fg] * (rays[fg, 3:] @ zc)
             out["depth"] = depth.reshape(H, W)
-        need_attr = any(p in passes for p in ("normal", "albedo", "rgb"))
-        if need_attr:
-            prim = hit["primitive_ids"].numpy()[mask].astype(np.int64)
-            uv = hit["primitive_uvs"].numpy()[mask].astype(np.float64)
+        if any(p in passes for p in ("normal", "albedo", "rgb")):
+            tri = self.faces[hit["primitive_ids"].numpy()[fg].astype(np.int64)]  # (M, 3)
+            uv = hit["primitive_uvs"].numpy()[fg]
             # open3d's barycentrics: hit = (1 - u - v)·v0 + u·v1 + v·v2
-            bary = np.concatenate([1.0 - uv.sum(1, keepdims=True), uv], 1)  # (M, 3)
-            tri = self.faces[prim]  # (M, 3)
+            w0, w1, w2 = (1.0 - uv[:, 0] - uv[:, 1])[:, None], uv[:, :1], uv[:, 1:]
 
             def interp(attr: np.ndarray) -> np.ndarray:
-                return np.einsum("mk,mkc->mc", bary, attr[tri])
+                return w0 * attr[tri[:, 0]] + w1 * attr[tri[:, 1]] + w2 * attr[tri[:, 2]]
 
         world_n = None
         if "normal" in passes or "rgb" in passes:
@@ -168,12 +171,12 @@ class Renderer:
             world_n /= np.clip(np.linalg.norm(world_n, axis=1, keepdims=True), 1e-12, None)
         if "normal" in passes:
             normal = np.zeros((H * W, 3), np.float32)
-            normal[mask] = world_n @ camera.R.T
+            normal[fg] = world_n @ camera.R.T.astype(np.float32)
             out["normal"] = normal.reshape(H, W, 3)
         albedo_fg = interp(self.vertex_albedo) if ("albedo" in passes or "rgb" in passes) else None
         if "albedo" in passes:
             albedo = np.zeros((H * W, 3), np.float32)
-            albedo[mask] = albedo_fg
+            albedo[fg] = albedo_fg
             out["albedo"] = albedo.reshape(H, W, 3)
         if "rgb" in passes:
             light = lighting or Lighting()
@@ -184,7 +187,7 @@ class Renderer:
                 rgb = bg.reshape(H * W, 3).astype(np.float32).copy()
             else:
                 raise InputError(f"render: background must be an RGB triple or an ({H}, {W}, 3) image, got {bg.shape}")
-            rgb[mask] = np.clip(albedo_fg * light.irradiance(world_n), 0, 1)
+            rgb[fg] = np.clip(albedo_fg * light.irradiance(world_n.astype(np.float64)), 0, 1)
             out["rgb"] = rgb.reshape(H, W, 3)
         return out
 
