@@ -224,17 +224,20 @@ class OrthographicCamera(_Extrinsics):
         yaw_deg: float,
         resolution: int,
         *,
+        pitch_deg: float = 0.0,
         distance: float | None = None,
     ) -> "OrthographicCamera":
         """A square view of ``size`` × ``size`` metres at ``resolution``² pixels, looking
-        horizontally at ``center`` from yaw ``yaw_deg`` about +Y (0°: from the +Z side,
-        i.e. the subject's front; 90°: from +X). Image up is world +Y. Rays start
-        ``distance`` (default ``size``) in front of the centre."""
+        at ``center`` from yaw ``yaw_deg`` about +Y (0°: from the +Z side, i.e. the
+        subject's front; 90°: from +X) and ``pitch_deg`` above the horizon. Image up is
+        world +Y. Rays start ``distance`` (default ``size``) in front of the centre."""
         c = np.asarray(center, dtype=np.float64)
         if not (size > 0):
             raise InputError(f"size: expected a positive view size in metres, got {size}")
-        a = math.radians(yaw_deg)
-        eye = c + (distance or size) * np.array([math.sin(a), 0.0, math.cos(a)])
+        if not -89.0 <= pitch_deg <= 89.0:
+            raise InputError(f"pitch_deg: expected a pitch within [-89, 89] degrees, got {pitch_deg}")
+        a, p = math.radians(yaw_deg), math.radians(pitch_deg)
+        eye = c + (distance or size) * np.array([math.cos(p) * math.sin(a), math.sin(p), math.cos(p) * math.cos(a)])
         R, t = look_at(eye, c)
         return cls(R, t, resolution / size, resolution / 2, resolution / 2, resolution, resolution)
 

@@ -1,0 +1,229 @@
+"""Dataset writers: the renders that single-image (PIFu-style) methods train and are
+judged on, written resumably.
+
+Single-image set layout (one folder per scan; one folder per view)::
+
+    DIR/<scan_id>/scan.ply, meta.json          the GT scan (copied)
+    DIR/<scan_id>/views/y<yaw>_p<pitch>/
+        rgb_<R>.png            shaded RGB (random lights, random plain/textured background)
+        mask_<R>.png           8-bit, 255 = subject
+        normal_front_<R>.png   camera-frame normals of the visible surface, (n+1)/2 · 255
+        normal_back_<R>.png    normals of the far (back) surface along the same pixels,
+                               in the same camera frame (PIFuHD's back normal map)
+        depth_<R>.png          16-bit camera z in units of 0.1 mm, 0 = background
+        camera_<R>.json        the orthographic camera (recon.camera JSON form)
+        view.json              yaw, pitch, lighting, background; written last
+
+for every resolution ``R`` (512 and 1024 by default). A view folder is assembled
+under a temporary name and renamed when complete, so a half-written view never looks
+finished; finished views are skipped when a run is resumed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from recon.camera import OrthographicCamera
+from recon.errors import InputError
+from recon.render import Lighting, Renderer, normal_to_image
+
+__all__ = ["SingleImageSetConfig", "render_views", "write_single_image_set", "view_name", "back_normal_map"]
+
+
+@dataclass
+class SingleImageSetConfig:
+    """What to render for a single-image (PIFu-style) training/evaluation set."""
+
+    yaw_step_deg: float = field(default=10.0, metadata={"help": "one view every this many degrees of yaw"})
+    pitches_deg: tuple[float, ...] = field(default=(0.0,), metadata={"help": "camera pitch angles (degrees)"})
+    resolutions: tuple[int, ...] = field(default=(512, 1024), metadata={"help": "image sizes to render"})
+    margin: float = field(default=1.1, metadata={"help": "view size = margin x the scan's largest extent"})
+    textured_background_fraction: float = field(
+        default=0.5, metadata={"help": "fraction of views with a procedural textured background"}
+    )
+    seed: int = field(default=0, metadata={"help": "seed of lighting and backgrounds"})
+    workers: int = field(default=2, metadata={"help": "worker processes"})
+
+    def validate(self) -> None:
+        if not 0 < self.yaw_step_deg <= 360:
+            raise InputError(f"yaw_step_deg: expected a step in (0, 360], got {self.yaw_step_deg}")
+        if not self.resolutions or any(int(r) != r or r < 16 for r in self.resolutions):
+            raise InputError(f"resolutions: expected integers >= 16, got {list(self.resolutions)}")
+        if any(not -60 <= p <= 60 for p in self.pitches_deg):
+            raise InputError(f"pitches_deg: expected pitches within [-60, 60], got {list(self.pitches_deg)}")
+        if self.workers < 1:
+            raise InputError(f"workers: expected at least 1, got {self.workers}")
+
+    def views(self) -> list[tuple[float, float]]:
+        yaws = np.arange(0.0, 360.0 - 1e-9, self.yaw_step_deg)
+        return [(float(y), float(p)) for p in self.pitches_deg for y in yaws]
+
+
+def view_name(yaw: float, pitch: float) -> str:
+    return f"y{yaw:05.1f}_p{pitch:+05.1f}"
+
+
+def back_normal_map(renderer: Renderer, front: OrthographicCamera, center, size, yaw, pitch) -> tuple[np.ndarray, np.ndarray]:
+    """Normals (H, W, 3) of the surface seen from *behind* along the front camera's pixel
+    rays, expressed in the front camera's frame, and its mask.
+
+    The back camera is the front one turned by 180° about its y axis (its x axis is
+    mirrored), so its image is flipped left-right to line up with the front view."""
+    back = OrthographicCamera.turntable(center, size, yaw + 180.0, front.width, pitch_deg=-pitch)
+    out = renderer.render(back, ("mask", "normal"))
+    world = out["normal"] @ back.R.astype(np.float32)  # camera → world (rows are R's columns)
+    n = world @ front.R.T.astype(np.float32)
+    mask = out["mask"][:, ::-1]
+    n = n[:, ::-1].copy()
+    n[~mask] = 0
+    return n, mask.copy()
+
+
+def _background(rng: np.random.Generator, res: int, textured: bool) -> np.ndarray:
+    base = rng.uniform(0.05, 0.95, 3)
+    if not textured:
+        return np.broadcast_to(base, (res, res, 3)).astype(np.float32)
+    yy, xx = np.mgrid[0:res, 0:res] / res
+    other = rng.uniform(0.05, 0.95, 3)
+    kind = rng.integers(3)
+    if kind == 0:  # stripes
+        f, a = rng.uniform(4, 20), rng.uniform(0, np.pi)
+        w = (np.sin(2 * np.pi * f * (np.cos(a) * xx + np.sin(a) * yy)) > 0).astype(np.float32)
+    elif kind == 1:  # checks
+        f = rng.integers(3, 12)
+        w = ((np.floor(xx * f) + np.floor(yy * f)) % 2).astype(np.float32)
+    else:  # smooth blobs
+        w = np.zeros_like(xx)
+        for _ in range(6):
+            c, s = rng.uniform(0, 1, 2), rng.uniform(0.05, 0.3)
+            w += np.exp(-((xx - c[0]) ** 2 + (yy - c[1]) ** 2) / (2 * s * s))
+        w = np.clip(w / max(w.max(), 1e-6), 0, 1)
+    return (base * (1 - w[..., None]) + other * w[..., None]).astype(np.float32)
+
+
+def render_views(mesh, views: Sequence[tuple[int, float, float]], cfg: SingleImageSetConfig, rng_seed: Sequence[int]):
+    """Yield ``(yaw, pitch, files)`` for each ``(index, yaw, pitch)`` view, ``files``
+    mapping file names to arrays or JSON-able dicts. Deterministic in ``rng_seed`` and
+    the view's index (so a resumed run renders a view exactly as a full run would)."""
+    renderer = Renderer(mesh)
+    lo, hi = mesh.bounds
+    center = (lo + hi) / 2
+    size = cfg.margin * float((hi - lo).max())
+    for k, yaw, pitch in views:
+        rng = np.random.default_rng([*rng_seed, k])
+        light = Lighting.random(rng, use_sh=bool(rng.random() < 0.5))
+        textured = bool(rng.random() < cfg.textured_background_fraction)
+        bg_seed = int(rng.integers(2**31))
+        files: dict[str, object] = {}
+        for res in cfg.resolutions:
+            cam = OrthographicCamera.turntable(center, size, yaw, res, pitch_deg=pitch)
+            bg = _background(np.random.default_rng(bg_seed), res, textured)
+            out = renderer.render(cam, ("mask", "depth", "normal", "rgb"), lighting=light, background=bg)
+            back_n, back_mask = back_normal_map(renderer, cam, center, size, yaw, pitch)
+            files[f"rgb_{res}.png"] = (np.clip(out["rgb"], 0, 1) * 255 + 0.5).astype(np.uint8)
+            files[f"mask_{res}.png"] = out["mask"].astype(np.uint8) * 255
+            files[f"normal_front_{res}.png"] = (normal_to_image(out["normal"], out["mask"], 0.0) * 255 + 0.5).astype(np.uint8)
+            files[f"normal_back_{res}.png"] = (normal_to_image(back_n, back_mask, 0.0) * 255 + 0.5).astype(np.uint8)
+            files[f"depth_{res}.png"] = np.clip(np.round(out["depth"] * 1e4), 0, 65535).astype(np.uint16)
+            files[f"camera_{res}.json"] = cam.to_dict()
+        files["view.json"] = {
+            "yaw_deg": yaw,
+            "pitch_deg": pitch,
+            "lighting": {
+                "ambient": light.ambient.tolist(),
+                "directions": light.directions.tolist(),
+                "colors": light.colors.tolist(),
+                "sh": None if light.sh is None else light.sh.tolist(),
+            },
+            "background": "textured" if textured else "plain",
+            "depth_units_m": 1e-4,
+            "normal_encoding": "camera frame (x right, y down, z forward), (n + 1) / 2 * 255, 0 = background",
+        }
+        yield yaw, pitch, files
+
+
+def _write_files(folder: Path, files: dict) -> None:
+    import cv2
+
+    for name, value in files.items():
+        path = folder / name
+        if name.endswith(".json"):
+            path.write_text(json.dumps(value, indent=2))
+        elif value.dtype == np.uint16 or value.ndim == 2:
+            cv2.imwrite(str(path), value)
+        else:
+            cv2.imwrite(str(path), value[..., ::-1])  # OpenCV writes BGR
+
+
+def _render_scan(scan_dir: str, out_dir: str, views: list, cfg: SingleImageSetConfig, index: int) -> int:
+    from recon.io import read_mesh
+
+    scan_dir, out_dir = Path(scan_dir), Path(out_dir)
+    todo = [(k, *v) for k, v in enumerate(views) if not (out_dir / "views" / view_name(*v)).is_dir()]
+    if not todo:
+        return 0
+    mesh = read_mesh(scan_dir / "scan.ply")
+    (out_dir / "views").mkdir(parents=True, exist_ok=True)
+    for name in ("scan.ply", "meta.json"):
+        if (scan_dir / name).is_file() and not (out_dir / name).is_file():
+            tmp = out_dir / f".{name}.tmp"
+            shutil.copyfile(scan_dir / name, tmp)
+            os.replace(tmp, out_dir / name)
+    done = 0
+    for yaw, pitch, files in render_views(mesh, todo, cfg, (cfg.seed, index)):
+        final = out_dir / "views" / view_name(yaw, pitch)
+        tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}."))
+        try:
+            _write_files(tmp, files)
+            os.replace(tmp, final)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+        done += 1
+    return done
+
+
+def write_single_image_set(scan_dirs: Sequence[Path], out_dir: Path, cfg: SingleImageSetConfig, *, progress: bool = True) -> dict:
+    """Render every scan folder (``scan.ply`` inside) into ``out_dir`` (see module doc).
+
+    Resumable: finished views are skipped. Returns counts."""
+    cfg.validate()
+    out_dir = Path(out_dir)
+    if not out_dir.parent.is_dir():
+        raise InputError(f"output folder {out_dir}: its parent {out_dir.parent} does not exist")
+    out_dir.mkdir(exist_ok=True)
+    if not os.access(out_dir, os.W_OK):
+        raise InputError(f"output folder {out_dir} is not writable")
+    views = cfg.views()
+    scan_dirs = [Path(d) for d in scan_dirs]
+    for d in scan_dirs:
+        if not (d / "scan.ply").is_file():
+            raise InputError(f"scan folder {d}: expected a scan.ply inside (from `recon synth scans`)")
+    total = len(views) * len(scan_dirs)
+    written = 0
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc="rendering views", unit="view", disable=not progress)
+    jobs = [(str(d), str(out_dir / d.name), views, cfg, i) for i, d in enumerate(scan_dirs)]
+    if cfg.workers == 1:
+        for job in jobs:
+            n = _render_scan(*job)
+            written += n
+            bar.update(len(views))
+    else:
+        with ProcessPoolExecutor(max_workers=cfg.workers) as pool:
+            futures = {pool.submit(_render_scan, *job): job for job in jobs}
+            for fut in as_completed(futures):
+                written += fut.result()
+                bar.update(len(views))
+    bar.close()
+    return {"scans": len(scan_dirs), "views_per_scan": len(views), "views_written": written, "views_skipped": total - written}

@@ -1,0 +1,91 @@
+"""Single-image dataset writer: files, geometry of the renders, resumability."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+
+from eval.datasets import SingleImageSetConfig, view_name, write_single_image_set
+from recon.camera import camera_from_dict
+from recon.errors import InputError
+
+
+@pytest.fixture()
+def scan_dirs(tmp_path):
+    dirs = []
+    for k, mesh in enumerate([trimesh.creation.capsule(height=1.2, radius=0.25), trimesh.creation.box((0.5, 1.6, 0.3))]):
+        mesh.apply_translation([0.0, 0.9, 0.0])
+        d = tmp_path / "scans" / f"scan_{k:03d}"
+        d.mkdir(parents=True)
+        mesh.export(d / "scan.ply")
+        (d / "meta.json").write_text(json.dumps({"seed": k}))
+        dirs.append(d)
+    return dirs
+
+
+def _read(path):
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    return img[..., ::-1] if img.ndim == 3 else img
+
+
+def test_single_image_set_end_to_end(tmp_path, scan_dirs):
+    cfg = SingleImageSetConfig(yaw_step_deg=90, resolutions=(48, 64), workers=2, seed=3)
+    out = tmp_path / "set"
+    counts = write_single_image_set(scan_dirs, out, cfg, progress=False)
+    assert counts == {"scans": 2, "views_per_scan": 4, "views_written": 8, "views_skipped": 0}
+    view = out / "scan_000" / "views" / view_name(90.0, 0.0)
+    for res in (48, 64):
+        for name in ("rgb", "mask", "normal_front", "normal_back", "depth"):
+            assert (view / f"{name}_{res}.png").is_file()
+    assert (out / "scan_000" / "scan.ply").is_file() and (out / "scan_000" / "meta.json").is_file()
+
+    cam = camera_from_dict(json.loads((view / "camera_64.json").read_text()))
+    mask = _read(view / "mask_64.png") > 0
+    depth = _read(view / "depth_64.png").astype(np.float64) * 1e-4
+    front = _read(view / "normal_front_64.png").astype(np.float64) / 255 * 2 - 1
+    back = _read(view / "normal_back_64.png").astype(np.float64) / 255 * 2 - 1
+    assert mask.any() and (depth[~mask] == 0).all() and (depth[mask] > 0).all()
+    # decoded normals are unit vectors (8-bit quantisation) facing the camera / away from it
+    assert np.abs(np.linalg.norm(front[mask], axis=1) - 1).max() < 0.02
+    assert (front[mask][:, 2] < 0.05).all() and (back[mask][:, 2] > -0.05).all()
+    # the back map covers the same pixels as the front one (orthographic: same rays)
+    back_mask = _read(view / "normal_back_64.png").sum(-1) > 0  # background is encoded as 0
+    assert (back_mask != mask).sum() <= 0.03 * mask.sum()
+    # depth unprojects onto the scan's surface
+    mesh = trimesh.load(scan_dirs[0] / "scan.ply", process=False)
+    px = cam.pixel_centers()[mask.ravel()]
+    X = cam.unproject(px, depth[mask])
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    dist = scene.compute_distance(o3d.core.Tensor(X.astype(np.float32))).numpy()
+    assert dist.max() < 2e-4  # 0.1 mm depth quantisation
+
+
+def test_resume_skips_finished_views_and_ignores_half_written(tmp_path, scan_dirs):
+    cfg = SingleImageSetConfig(yaw_step_deg=120, resolutions=(32,), workers=1)
+    out = tmp_path / "set"
+    write_single_image_set(scan_dirs[:1], out, cfg, progress=False)
+    target = out / "scan_000" / "views" / view_name(120.0, 0.0)
+    rgb_before = _read(target / "rgb_32.png")
+    # a crash mid-view leaves only a hidden temporary folder, never a complete-looking view
+    import shutil
+
+    shutil.rmtree(target)
+    (out / "scan_000" / "views" / f".{target.name}.crashed").mkdir()
+    counts = write_single_image_set(scan_dirs[:1], out, cfg, progress=False)
+    assert counts["views_written"] == 1 and counts["views_skipped"] == 2
+    np.testing.assert_array_equal(_read(target / "rgb_32.png"), rgb_before)  # same seed -> same view
+    assert write_single_image_set(scan_dirs[:1], out, cfg, progress=False)["views_written"] == 0
+
+
+def test_bad_input(tmp_path, scan_dirs):
+    with pytest.raises(InputError, match="expected a scan.ply"):
+        write_single_image_set([tmp_path], tmp_path / "o", SingleImageSetConfig(resolutions=(32,)), progress=False)
+    with pytest.raises(InputError, match="resolutions"):
+        write_single_image_set(scan_dirs, tmp_path / "o", SingleImageSetConfig(resolutions=(8,)), progress=False)
+    with pytest.raises(InputError, match="parent .* does not exist"):
+        write_single_image_set(scan_dirs, tmp_path / "no" / "o", SingleImageSetConfig(resolutions=(32,)), progress=False)
