@@ -119,6 +119,11 @@ def run_bench_extract(cmd) -> int:
             row["sign_mismatches"] = int((adaptive.sign_grid != dense.sign_grid).sum())
             row["mismatches_outside_guarantee"] = _outside_guarantee(adaptive, dense)
             row["chamfer_adaptive_vs_dense_cm"] = chamfer_cm(adaptive.mesh, dense.mesh)
+            row["meshes_identical"] = bool(
+                adaptive.mesh.vertices.shape == dense.mesh.vertices.shape
+                and len(adaptive.mesh.faces) == len(dense.mesh.faces)
+                and np.array_equal(np.sort(adaptive.mesh.vertices, 0), np.sort(dense.mesh.vertices, 0))
+            )
             row["speedup"] = dense.stats.seconds / adaptive.stats.seconds
             del dense
         del adaptive
@@ -134,7 +139,7 @@ def run_bench_extract(cmd) -> int:
             line += (
                 f" | dense: {d['seconds']:7.2f} s  peak {d['peak_rss_gb']:.2f} GB | mismatches {row['sign_mismatches']}"
                 f" ({row['mismatches_outside_guarantee']} outside the guarantee)"
-                f"  chamfer {row['chamfer_adaptive_vs_dense_cm']:.2e} cm"
+                f"  chamfer {row['chamfer_adaptive_vs_dense_cm']:.2e} cm  identical={row['meshes_identical']}"
             )
         print(line, flush=True)
 

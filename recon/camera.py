@@ -180,9 +180,9 @@ class PinholeCamera(_Extrinsics):
         every pixel centre, row-major)."""
         uv = self.pixel_centers() if uv is None else _pixels(uv)
         xn = self.normalized_coordinates(uv)
-        d = np.concatenate([xn, np.ones((len(xn), 1))], 1) @ self.R
+        d = xn[:, :1] * self.R[0] + xn[:, 1:] * self.R[1] + self.R[2]  # R^T (x, y, 1)
         d /= np.linalg.norm(d, axis=1, keepdims=True)
-        return np.broadcast_to(self.center, d.shape).copy(), d
+        return np.broadcast_to(self.center, d.shape), d
 
     def to_dict(self) -> dict:
         return {
@@ -253,10 +253,14 @@ class OrthographicCamera(_Extrinsics):
 
     def rays(self, uv=None) -> tuple[np.ndarray, np.ndarray]:
         """World ray origins on the plane ``z_cam = 0`` and the shared direction (N, 3)."""
-        uv = self.pixel_centers() if uv is None else _pixels(uv)
-        xy = (uv - np.array([self.cx, self.cy])) / self.scale
-        # X = R^T (x_cam - t) with x_cam = (x, y, 0), written out to avoid an (N, 3) temporary
-        origins = xy @ self.R[:2] - self.t @ self.R
+        base = -self.t @ self.R  # world position of the camera-frame origin
+        if uv is None:  # all pixel centres: an outer sum, cheaper than an (N, 2) @ (2, 3) product
+            x = ((np.arange(self.width) + 0.5 - self.cx) / self.scale)[None, :, None] * self.R[0]
+            y = ((np.arange(self.height) + 0.5 - self.cy) / self.scale)[:, None, None] * self.R[1]
+            origins = (x + y + base).reshape(-1, 3)
+        else:
+            xy = (_pixels(uv) - np.array([self.cx, self.cy])) / self.scale
+            origins = xy[:, :1] * self.R[0] + xy[:, 1:] * self.R[1] + base
         return origins, np.broadcast_to(self.forward, origins.shape)
 
     def to_dict(self) -> dict:

@@ -103,8 +103,23 @@ class BenchExtractCommand:
         return run_bench_extract(self)
 
 
+@dataclass
+class BenchRenderCommand:
+    """Benchmark the CPU renderer: milliseconds per view of an anny body (JSON)."""
+
+    output: Path = field(default=Path("out/bench_render.json"), metadata={"help": "JSON record", "aliases": ("-o",)})
+    resolutions: tuple[int, ...] = field(default=(512, 1024), metadata={"help": "image sizes"})
+    repeats: int = field(default=15, metadata={"help": "timed renders per setting (the median is reported)"})
+    force: bool = field(default=False, metadata={"help": "overwrite the output"})
+
+    def main(self) -> int:
+        from eval.bench_render import run_bench_render
+
+        return run_bench_render(self)
+
+
 VERBS: dict[str, type] = {"extract": ExtractCommand}
-BENCH_VERBS: dict[str, type] = {"extract": BenchExtractCommand}
+BENCH_VERBS: dict[str, type] = {"extract": BenchExtractCommand, "render": BenchRenderCommand}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -260,6 +260,44 @@ def _to_mesh(grid: Grid, verts_padded: np.ndarray, faces: np.ndarray) -> trimesh
     return trimesh.Trimesh(world.astype(np.float32), faces.astype(np.int64), process=False)
 
 
+def _block_size(shape: tuple[int, int, int], coarse_resolution: int) -> int:
+    """Cells per block edge: a power of two giving about ``coarse_resolution`` blocks
+    along the longest padded axis."""
+    cells = max(shape) + 1
+    return 1 << max(0, int(round(math.log2(max(cells / coarse_resolution, 1.0)))))
+
+
+def _mesh_blocks(blocks, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Marching cubes block by block. ``blocks`` yields ``(values (B+1)^3, origin (3,))``
+    in padded grid indices; vertices come back in padded indices.
+
+    Dense and adaptive extraction both mesh through here with the same blocks, so a
+    vertex is computed from the same local coordinates by both, bit for bit."""
+    verts, faces, nv = [], [], 0
+    for vol, origin in blocks:
+        inside = vol > 0
+        if inside.all() or not inside.any():
+            continue
+        vol = vol.copy()
+        local = np.arange(vol.shape[0])
+        for axis in range(3):  # mirror the real neighbour into virtual samples (see _pad_virtual)
+            gl = origin[axis] + local
+            for lv in np.flatnonzero((gl == 0) | (gl == n[axis] + 1)):
+                src = lv + 1 if gl[lv] == 0 else lv - 1
+                if 0 <= src < vol.shape[0]:
+                    dst = [slice(None)] * 3
+                    srs = [slice(None)] * 3
+                    dst[axis], srs[axis] = lv, src
+                    vol[tuple(dst)] = np.minimum(vol[tuple(dst)], -np.abs(vol[tuple(srs)]))
+        v, f = _marching_cubes(vol)
+        verts.append(v + origin)
+        faces.append(f + nv)
+        nv += len(v)
+    if not verts:
+        return np.empty((0, 3)), np.empty((0, 3), np.int64)
+    return np.concatenate(verts), np.concatenate(faces)
+
+
 # --------------------------------------------------------------------------- adaptive core
 
 
@@ -509,31 +547,7 @@ class _SparseBlocks:
 
     # -- outputs -----------------------------------------------------------------------
     def mesh_blocks(self) -> tuple[np.ndarray, np.ndarray]:
-        verts, faces, nv = [], [], 0
-        B = self.B
-        for slot in range(self.count):
-            vol = self.vals[slot]
-            inside = vol > 0
-            if inside.all() or not inside.any():
-                continue
-            vol = vol.copy()
-            origin = self.coords[slot] * B
-            for axis in range(3):  # mirror the real neighbour into virtual samples (see _pad_virtual)
-                gl = origin[axis] + self.local
-                for lv in np.flatnonzero((gl == 0) | (gl == self.n[axis] + 1)):
-                    src = lv + 1 if gl[lv] == 0 else lv - 1
-                    if 0 <= src <= B:
-                        dst = [slice(None)] * 3
-                        srs = [slice(None)] * 3
-                        dst[axis], srs[axis] = lv, src
-                        vol[tuple(dst)] = np.minimum(vol[tuple(dst)], -np.abs(vol[tuple(srs)]))
-            v, f = _marching_cubes(vol)
-            verts.append(v + origin)
-            faces.append(f + nv)
-            nv += len(v)
-        if not verts:
-            return np.empty((0, 3)), np.empty((0, 3), np.int64)
-        return np.concatenate(verts), np.concatenate(faces)
+        return _mesh_blocks(((self.vals[slot], self.coords[slot] * self.B) for slot in range(self.count)), self.n)
 
     def evaluated_grid(self) -> np.ndarray:
         """Where the field was evaluated, over the real grid (dense; tests and benchmarks)."""
@@ -657,13 +671,26 @@ class Extractor:
         _check_has_surface(g, values, level, field.inside_above, "grid samples")
         del values
         with watch("marching_cubes"):
-            verts, faces = _marching_cubes(_pad_virtual(g))
+            B = _block_size(grid.shape, self.config.coarse_resolution)
+            padded = _pad_virtual(g)
+            n = np.asarray(grid.shape)
+
+            def blocks():
+                for bx in range(0, padded.shape[0] - 1, B):
+                    for by in range(0, padded.shape[1] - 1, B):
+                        for bz in range(0, padded.shape[2] - 1, B):
+                            vol = np.full((B + 1,) * 3, _VIRTUAL, np.float32)
+                            part = padded[bx : bx + B + 1, by : by + B + 1, bz : bz + B + 1]
+                            vol[: part.shape[0], : part.shape[1], : part.shape[2]] = part
+                            yield vol, np.array([bx, by, bz])
+
+            verts, faces = _mesh_blocks(blocks(), n)
+            del padded
         return verts, faces, lambda: (g > 0, np.ones(grid.shape, bool))
 
     def _adaptive(self, field, grid, level, limit, stats, watch):
         cfg = self.config
-        cells = max(grid.shape) + 1  # padded cells along the longest axis
-        block = 1 << max(0, int(round(math.log2(max(cells / cfg.coarse_resolution, 1.0)))))
+        block = _block_size(grid.shape, cfg.coarse_resolution)
         sb = _SparseBlocks(grid, block, self._eval_fn(field, grid, level, stats, watch), limit)
         stats.block_cells = block
         stats.blocks_total = int(np.prod(sb.nb))

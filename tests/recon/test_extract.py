@@ -55,9 +55,9 @@ def test_adaptive_sign_grid_equals_dense(name, resolution):
     assert a.sign_grid.shape == d.sign_grid.shape == a.grid.shape
     assert int((a.sign_grid != d.sign_grid).sum()) == 0
     assert a.stats.evaluations < d.stats.evaluations
-    # same grid, same signs, same values where it matters -> the very same mesh
+    # same grid, same signs, same values where it matters, same blocks -> the very same mesh
     assert len(a.mesh.faces) == len(d.mesh.faces)
-    np.testing.assert_allclose(np.sort(a.mesh.vertices, axis=0), np.sort(d.mesh.vertices, axis=0), atol=1e-6)
+    np.testing.assert_array_equal(np.sort(a.mesh.vertices, axis=0), np.sort(d.mesh.vertices, axis=0))
 
 
 def test_soft_field_really_is_low_contrast():
