@@ -13,9 +13,13 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from .cliargs import add_dataclass_arguments, dataclass_from_args, describe
-from .errors import ReconError
+from .errors import InputError, ReconError
 from .extract import ExtractConfig
 from .post import PostConfig
+
+# The CLI is the one module that knows every package (see DESIGN.md); only light
+# config dataclasses are imported here, the work itself is imported inside main().
+from eval.datasets import SingleImageSetConfig  # noqa: E402
 
 __all__ = ["main", "ExtractCommand"]
 
@@ -118,6 +122,36 @@ class BenchRenderCommand:
         return run_bench_render(self)
 
 
+@dataclass
+class SynthSingleImageCommand:
+    """Render a single-image (PIFu-style) set from scan folders: RGB, mask, normals, depth, cameras."""
+
+    scans: Path = field(
+        metadata={"help": "folder of scan folders (each with scan.ply, as `recon synth scans` writes)", "positional": True}
+    )
+    output: Path = field(metadata={"help": "output folder (created if its parent exists; resumable)", "aliases": ("-o",)})
+    config: SingleImageSetConfig = field(default_factory=SingleImageSetConfig, metadata={"group": "views"})
+    limit: Optional[int] = field(default=None, metadata={"help": "render only the first N scans"})
+
+    def main(self) -> int:
+        from eval.datasets import write_single_image_set
+
+        if not self.scans.is_dir():
+            raise InputError(f"scans folder {self.scans} does not exist")
+        dirs = sorted(d for d in self.scans.iterdir() if d.is_dir() and not d.name.startswith("."))
+        if self.limit is not None:
+            dirs = dirs[: self.limit]
+        if not dirs:
+            raise InputError(f"scans folder {self.scans}: expected scan folders inside, found none")
+        counts = write_single_image_set(dirs, self.output, self.config)
+        print(
+            f"{self.output}: {counts['scans']} scans x {counts['views_per_scan']} views; "
+            f"{counts['views_written']} written, {counts['views_skipped']} already complete"
+        )
+        return 0
+
+
+SYNTH_VERBS: dict[str, type] = {"single-image": SynthSingleImageCommand}
 VERBS: dict[str, type] = {"extract": ExtractCommand}
 BENCH_VERBS: dict[str, type] = {"extract": BenchExtractCommand, "render": BenchRenderCommand}
 
@@ -132,12 +166,17 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=describe(cls), description=describe(cls))
         add_dataclass_arguments(p, cls)
         p.set_defaults(command_cls=cls)
-    bench = sub.add_parser("bench", help="Benchmarks that print figures and write JSON + a chart.")
-    bsub = bench.add_subparsers(dest="bench_verb", metavar="BENCH", required=True)
-    for name, cls in BENCH_VERBS.items():
-        p = bsub.add_parser(name, help=describe(cls), description=describe(cls))
-        add_dataclass_arguments(p, cls)
-        p.set_defaults(command_cls=cls)
+    groups = {
+        "synth": ("Generate synthetic ground truth: scans, single-image sets, multi-view videos.", SYNTH_VERBS),
+        "bench": ("Benchmarks that print figures and write JSON (+ a chart).", BENCH_VERBS),
+    }
+    for group, (help_text, verbs) in groups.items():
+        gp = sub.add_parser(group, help=help_text, description=help_text)
+        gsub = gp.add_subparsers(dest=f"{group}_verb", metavar=group.upper(), required=True)
+        for name, cls in verbs.items():
+            p = gsub.add_parser(name, help=describe(cls), description=describe(cls))
+            add_dataclass_arguments(p, cls)
+            p.set_defaults(command_cls=cls)
     return parser
 
 

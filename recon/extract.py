@@ -49,13 +49,14 @@ import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field as dc_field
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import numpy as np
 import trimesh
 
 from .errors import FieldError, InputError, ResourceError
-from .field import Bounds, Field, evaluate
+if TYPE_CHECKING:  # torch is imported with recon.field; keep `recon --help` fast
+    from .field import Bounds, Field
 from .profiling import PeakMemory, Stopwatch, available_memory_bytes
 
 __all__ = ["ExtractConfig", "Extractor", "Extraction", "ExtractStats", "Grid", "extract"]
@@ -623,6 +624,8 @@ class Extractor:
         return Extraction(mesh, stats, grid, sign, evaluated)
 
     def _eval_fn(self, field, grid, level, stats, watch):
+        from .field import evaluate
+
         def fn(p_padded: np.ndarray) -> np.ndarray:
             with watch("evaluate"):
                 values = evaluate(field, grid.world(p_padded - 1), chunk_size=self.config.chunk_size, progress=False)
@@ -639,6 +642,8 @@ class Extractor:
                 f"{need / 2**30:.1f} GB, above the limit of {limit / 2**30:.1f} GB; use adaptive extraction "
                 "(drop --dense) or a lower --resolution"
             )
+        from .field import evaluate as _evaluate
+
         nx, ny, nz = grid.shape
         values = np.empty(grid.num_points, np.float32)
         plane = ny * nz
@@ -658,7 +663,7 @@ class Extractor:
                     idx = np.concatenate(
                         [np.hstack([np.full((plane, 1), i), jk]) for i in range(i0, i1)]
                     )
-                    values[i0 * plane : i1 * plane] = evaluate(
+                    values[i0 * plane : i1 * plane] = _evaluate(
                         field, grid.world(idx), chunk_size=self.config.chunk_size, progress=False
                     )
                     if bar is not None:
