@@ -19,7 +19,9 @@ from .post import PostConfig
 
 # The CLI is the one module that knows every package (see DESIGN.md); only light
 # config dataclasses are imported here, the work itself is imported inside main().
+from eval.bench_eval import BenchEvalConfig  # noqa: E402
 from eval.datasets import SingleImageSetConfig  # noqa: E402
+from eval.metrics import EvalConfig  # noqa: E402
 
 __all__ = ["main", "ExtractCommand"]
 
@@ -151,9 +153,62 @@ class SynthSingleImageCommand:
         return 0
 
 
+@dataclass
+class EvalCommand:
+    """Evaluate a reconstruction (or a folder of them) against ground truth: Chamfer, P2S, Normal, F-score, IoU."""
+
+    prediction: Path = field(metadata={"help": "predicted mesh, or a folder of them", "positional": True})
+    gt: Path = field(metadata={"help": "GT mesh, or a folder of them (matched by file stem)", "positional": True})
+    json: Optional[Path] = field(default=None, metadata={"help": "one pair: write the JSON record here"})
+    heatmap: tuple[Path, ...] = field(
+        default=(), metadata={"help": "one pair: heatmap outputs (.ply/.glb/.obj mesh and/or .png picture)"}
+    )
+    output_dir: Optional[Path] = field(default=None, metadata={"help": "folders: write metrics.md/.csv/.json here"})
+    heatmap_dir: Optional[Path] = field(default=None, metadata={"help": "folders: write <stem> heatmaps here"})
+    metrics: EvalConfig = field(default_factory=EvalConfig, metadata={"group": "metrics"})
+    force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+
+    def main(self) -> int:
+        from eval.metrics import evaluate_files, evaluate_folders, summary
+
+        if self.prediction.is_dir() != self.gt.is_dir():
+            raise InputError(
+                f"expected two mesh files or two folders, got {self.prediction} "
+                f"({'folder' if self.prediction.is_dir() else 'file'}) and {self.gt} "
+                f"({'folder' if self.gt.is_dir() else 'file'})"
+            )
+        if self.prediction.is_dir():
+            rows = evaluate_folders(
+                self.prediction, self.gt, self.metrics,
+                output_dir=self.output_dir, heatmap_dir=self.heatmap_dir, force=self.force,
+            )  # fmt: skip
+            print(f"evaluated {len(rows)} pairs" + (f"; tables in {self.output_dir}" if self.output_dir else ""))
+            return 0
+        result = evaluate_files(
+            self.prediction, self.gt, self.metrics,
+            json_path=self.json, heatmap=list(self.heatmap) or None, force=self.force,
+        )  # fmt: skip
+        print(summary(result))
+        return 0
+
+
+@dataclass
+class BenchEvalCommand(BenchEvalConfig):
+    """Benchmark the evaluator against a PIFuHD/ICON-style trimesh evaluator (JSON + PNG chart)."""
+
+    def main(self) -> int:
+        from eval.bench_eval import run_bench_eval
+
+        return run_bench_eval(self)
+
+
 SYNTH_VERBS: dict[str, type] = {"single-image": SynthSingleImageCommand}
-VERBS: dict[str, type] = {"extract": ExtractCommand}
-BENCH_VERBS: dict[str, type] = {"extract": BenchExtractCommand, "render": BenchRenderCommand}
+VERBS: dict[str, type] = {"extract": ExtractCommand, "eval": EvalCommand}
+BENCH_VERBS: dict[str, type] = {
+    "extract": BenchExtractCommand,
+    "render": BenchRenderCommand,
+    "eval": BenchEvalCommand,
+}
 
 
 def build_parser() -> argparse.ArgumentParser:

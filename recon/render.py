@@ -17,6 +17,7 @@ the one-shot form.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
@@ -26,7 +27,7 @@ import trimesh
 from .camera import Camera
 from .errors import InputError, require
 
-__all__ = ["PASSES", "Lighting", "Renderer", "render", "normal_to_image"]
+__all__ = ["PASSES", "Lighting", "Renderer", "render", "normal_to_image", "area_weighted_vertex_normals"]
 
 PASSES = ("mask", "depth", "normal", "albedo", "rgb")
 
@@ -92,12 +93,44 @@ class Lighting:
         return self.ambient + lam @ self.colors
 
 
+def area_weighted_vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Smooth vertex normals (V, 3): the normalised sum of the adjacent faces' cross
+    products (each face weighted by its area); unreferenced vertices get (0, 0, 1)."""
+    tri = vertices[faces]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |cross| = 2 * area
+    normals = np.zeros((len(vertices), 3))
+    for k in range(3):
+        for c in range(3):
+            normals[:, c] += np.bincount(faces[:, k], weights=cross[:, c], minlength=len(vertices))
+    norm = np.linalg.norm(normals, axis=1, keepdims=True)
+    return np.divide(normals, norm, out=np.tile([0.0, 0.0, 1.0], (len(vertices), 1)), where=norm > 0)
+
+
 def normal_to_image(normal: np.ndarray, mask: np.ndarray, background: float = 1.0) -> np.ndarray:
     """Camera-frame normals (H, W, 3) → the usual ``(n + 1) / 2`` picture, float32 in
     [0, 1], ``background`` (white by default) where ``mask`` is False."""
     img = (normal + 1.0) / 2.0
     img[~mask] = background
     return img.astype(np.float32)
+
+
+_RAY_CACHE: dict[bytes, np.ndarray] = {}
+
+
+def _pixel_rays(camera: Camera) -> np.ndarray:
+    """(H·W, 6) float32 rays of every pixel centre, cached per camera parameters (the
+    same views are rendered for many meshes, e.g. prediction and GT in the metrics)."""
+    key = json.dumps(camera.to_dict(), sort_keys=True).encode()
+    rays = _RAY_CACHE.get(key)
+    if rays is None:
+        origins, dirs = camera.rays()
+        rays = np.empty((len(origins), 6), np.float32)
+        rays[:, :3], rays[:, 3:] = origins, dirs
+        if len(_RAY_CACHE) >= 8:
+            _RAY_CACHE.pop(next(iter(_RAY_CACHE)))
+        _RAY_CACHE[key] = rays
+        rays.setflags(write=False)
+    return rays
 
 
 class Renderer:
@@ -113,7 +146,7 @@ class Renderer:
         self._o3d = o3d
         self.vertices = v
         self.faces = np.asarray(mesh.faces, np.int64)
-        self.vertex_normals = np.asarray(mesh.vertex_normals, np.float32)
+        self.vertex_normals = area_weighted_vertex_normals(v, self.faces).astype(np.float32)
         colors = getattr(mesh.visual, "vertex_colors", None) if mesh.visual.kind == "vertex" else None
         self.vertex_albedo = (
             (np.asarray(colors, np.float32)[:, :3] / 255.0 if colors is not None else np.full((len(v), 3), 0.7, np.float32))
@@ -139,9 +172,7 @@ class Renderer:
         if unknown:
             raise InputError(f"render: unknown pass {unknown[0]!r}; expected some of {', '.join(PASSES)}")
         H, W = camera.height, camera.width
-        origins, dirs = camera.rays()
-        rays = np.empty((len(origins), 6), np.float32)
-        rays[:, :3], rays[:, 3:] = origins, dirs
+        rays = _pixel_rays(camera)
         hit = self.scene.cast_rays(self._o3d.core.Tensor.from_numpy(rays))
         t = hit["t_hit"].numpy()
         mask = np.isfinite(t)

@@ -103,3 +103,21 @@ def test_unreadable_mesh_file(tmp_path, capsys):
 def test_bad_output_suffix(tmp_path, capsys):
     assert main(["extract", "--field", "sphere", "-o", str(tmp_path / "o.stl")]) == 2
     assert ".obj" in capsys.readouterr().err
+
+
+def test_eval_pair_and_folders(tmp_path, capsys):
+    pred_dir, gt_dir = tmp_path / "pred", tmp_path / "gt"
+    pred_dir.mkdir()
+    gt_dir.mkdir()
+    for name, r_pred in (("a", 0.40), ("b", 0.42)):
+        trimesh.creation.icosphere(subdivisions=3, radius=r_pred).export(pred_dir / f"{name}.ply")
+        trimesh.creation.icosphere(subdivisions=3, radius=0.40).export(gt_dir / f"{name}.ply")
+    out = tmp_path / "m.json"
+    fast = ["--samples", "10000", "--normal-resolution", "64", "--iou-uniform", "5000", "--iou-near", "5000"]
+    assert main(["eval", str(pred_dir / "b.ply"), str(gt_dir / "b.ply"), "--json", str(out), *fast]) == 0
+    record = json.loads(out.read_text())
+    assert abs(record["chamfer_cm"] - 2.0) < 0.1 and "Chamfer" in capsys.readouterr().out
+    assert main(["eval", str(pred_dir), str(gt_dir), "--output-dir", str(tmp_path), *fast]) == 0
+    assert (tmp_path / "metrics.csv").is_file() and (tmp_path / "metrics.md").is_file()
+    assert main(["eval", str(pred_dir), str(gt_dir / "a.ply")]) == 2
+    assert "expected two mesh files or two folders" in capsys.readouterr().err
