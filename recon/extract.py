@@ -263,9 +263,12 @@ def _to_mesh(grid: Grid, verts_padded: np.ndarray, faces: np.ndarray) -> trimesh
 
 def _block_size(shape: tuple[int, int, int], coarse_resolution: int) -> int:
     """Cells per block edge: a power of two giving about ``coarse_resolution`` blocks
-    along the longest padded axis."""
+    along the longest padded axis, but small enough that the coarse lattice holds real
+    samples on every axis (a thin box would otherwise fall between lattice planes)."""
     cells = max(shape) + 1
-    return 1 << max(0, int(round(math.log2(max(cells / coarse_resolution, 1.0)))))
+    block = 1 << max(0, int(round(math.log2(max(cells / coarse_resolution, 1.0)))))
+    thin = 1 << max(0, int(math.floor(math.log2(max(1, (min(shape) + 1) // 2)))))
+    return min(block, thin)
 
 
 def _mesh_blocks(blocks, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

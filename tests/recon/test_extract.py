@@ -194,3 +194,11 @@ def test_memory_estimate_refuses_oversized_work():
         _run(SphereField(), 200, dense=True, memory_limit_gb=0.01)
     with pytest.raises(ResourceError, match="adaptive extraction needs more than"):
         _run(SphereField(), 200, memory_limit_gb=0.001)
+
+
+def test_thin_bounds_keep_coarse_samples_on_every_axis():
+    # 200 x 200 x 4 points: a block edge of 8 would leave no lattice plane inside z
+    field = BoxField(half_size=(0.4, 0.4, 0.004), bounds=Bounds((-0.5, -0.5, -0.0075), (0.5, 0.5, 0.0075)))
+    a, d = _run(field, 200), _run(field, 200, dense=True)
+    assert a.grid.shape[2] <= 4
+    assert int((a.sign_grid != d.sign_grid).sum()) == 0 and a.mesh.is_watertight
