@@ -25,12 +25,20 @@ $(STAMP): setup.cfg pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-# The main job on shipped default data: extract a watertight mesh of the built-in
-# stick figure with adaptive marching cubes and write it with its stats record.
+# The main job, on data it generates in well under a minute: two synthetic clothed
+# scans, their single-image renders, a short multi-view clip (ZJU-MoCap layout),
+# then the shared stack on a scan (mesh field -> adaptive marching cubes -> Taubin
+# smoothing) and its evaluation against the GT scan. Re-running skips finished items.
+DEMO := out/demo
 demo: setup
-	mkdir -p out/demo
-	$(BIN)/recon extract --field capsules --resolution 256 --smooth taubin \
-	  -o out/demo/capsules.ply --stats out/demo/capsules.json --force
+	mkdir -p $(DEMO)
+	$(BIN)/recon synth scans --count 2 --tiny -o $(DEMO)/scans
+	$(BIN)/recon synth single-image $(DEMO)/scans -o $(DEMO)/single_image --yaw-step-deg 90 --resolutions 512
+	$(BIN)/recon synth video --frames 4 --views 6 --train-views 4 --resolution 256 --tiny -o $(DEMO)/video --force
+	$(BIN)/recon extract --field mesh:$(DEMO)/scans/scan_00000/scan.ply --resolution 256 --smooth taubin \
+	  -o $(DEMO)/scan_00000_extracted.ply --stats $(DEMO)/extract.json --force
+	$(BIN)/recon eval $(DEMO)/scan_00000_extracted.ply $(DEMO)/scans/scan_00000/scan.ply \
+	  --json $(DEMO)/eval.json --heatmap $(DEMO)/heatmap.png --force
 
 test: setup
 	$(BIN)/python -m pytest -q

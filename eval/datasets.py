@@ -206,8 +206,11 @@ def write_single_image_set(scan_dirs: Sequence[Path], out_dir: Path, cfg: Single
     views = cfg.views()
     scan_dirs = [Path(d) for d in scan_dirs]
     for d in scan_dirs:
-        if not (d / "scan.ply").is_file():
-            raise InputError(f"scan folder {d}: expected a scan.ply inside (from `recon synth scans`)")
+        if not (d / "scan.ply").is_file() or not (d / "meta.json").is_file():
+            raise InputError(
+                f"scan folder {d}: expected a complete scan (scan.ply and meta.json, as `recon synth scans` "
+                "writes them)"
+            )
     total = len(views) * len(scan_dirs)
     written = 0
     from tqdm import tqdm

@@ -22,6 +22,8 @@ from .post import PostConfig
 from eval.bench_eval import BenchEvalConfig  # noqa: E402
 from eval.datasets import SingleImageSetConfig  # noqa: E402
 from eval.metrics import EvalConfig  # noqa: E402
+from eval.synth import ScanSetConfig  # noqa: E402
+from eval.video import VideoConfig  # noqa: E402
 
 __all__ = ["main", "ExtractCommand"]
 
@@ -202,9 +204,66 @@ class BenchEvalCommand(BenchEvalConfig):
         return run_bench_eval(self)
 
 
-SYNTH_VERBS: dict[str, type] = {"single-image": SynthSingleImageCommand}
+@dataclass
+class SynthScansCommand(ScanSetConfig):
+    """Generate synthetic clothed-human scans (scan.ply + meta.json per folder), resumable."""
+
+    output: Path = field(default=Path("out/scans"), metadata={"help": "output folder", "aliases": ("-o",)})
+
+    def main(self) -> int:
+        from eval.synth import write_scan_set
+
+        counts = write_scan_set(self.output, self)
+        print(f"{self.output}: {counts['written']} scans written, {counts['skipped']} already complete")
+        return 0
+
+
+@dataclass
+class SynthVideoCommand(VideoConfig):
+    """Generate a synthetic multi-view video of a clothed subject in the ZJU-MoCap layout, resumable."""
+
+    output: Path = field(default=Path("out/video"), metadata={"help": "output folder", "aliases": ("-o",)})
+    force: bool = field(default=False, metadata={"help": "rewrite annots.npy of a finished video"})
+
+    def main(self) -> int:
+        from eval.video import write_video_set
+
+        counts = write_video_set(self.output, self, force=self.force)
+        print(
+            f"{self.output}: {counts['frames']} frames x {counts['views']} views "
+            f"(train {counts['train_views']}, held out {counts['test_views']}); {counts['rendered']} frames rendered"
+        )
+        return 0
+
+
+SYNTH_VERBS: dict[str, type] = {
+    "scans": SynthScansCommand,
+    "single-image": SynthSingleImageCommand,
+    "video": SynthVideoCommand,
+}
 VERBS: dict[str, type] = {"extract": ExtractCommand, "eval": EvalCommand}
+@dataclass
+class BenchSynthCommand:
+    """Benchmark synthetic data generation: scans and 512² single-image views (JSON)."""
+
+    output: Path = field(default=Path("out/bench_synth.json"), metadata={"help": "JSON record", "aliases": ("-o",)})
+    work_dir: Path = field(default=Path("out/bench_synth"), metadata={"help": "scratch folder (replaced)"})
+    count: int = field(default=10, metadata={"help": "scans to generate and render"})
+    views: int = field(default=36, metadata={"help": "yaw views per scan"})
+    resolution: int = field(default=512, metadata={"help": "image size"})
+    workers: int = field(default=2, metadata={"help": "worker processes"})
+    tiny: bool = field(default=False, metadata={"help": "coarse garments (not the default quality)"})
+    seed: int = field(default=0, metadata={"help": "seed of scan 0"})
+    force: bool = field(default=False, metadata={"help": "overwrite the output and scratch folder"})
+
+    def main(self) -> int:
+        from eval.bench_synth import run_bench_synth
+
+        return run_bench_synth(self)
+
+
 BENCH_VERBS: dict[str, type] = {
+    "synth": BenchSynthCommand,
     "extract": BenchExtractCommand,
     "render": BenchRenderCommand,
     "eval": BenchEvalCommand,

@@ -83,7 +83,7 @@ def test_resume_skips_finished_views_and_ignores_half_written(tmp_path, scan_dir
 
 
 def test_bad_input(tmp_path, scan_dirs):
-    with pytest.raises(InputError, match="expected a scan.ply"):
+    with pytest.raises(InputError, match="expected a complete scan"):
         write_single_image_set([tmp_path], tmp_path / "o", SingleImageSetConfig(resolutions=(32,)), progress=False)
     with pytest.raises(InputError, match="resolutions"):
         write_single_image_set(scan_dirs, tmp_path / "o", SingleImageSetConfig(resolutions=(8,)), progress=False)
