@@ -34,6 +34,7 @@ import numpy as np
 
 from recon.camera import OrthographicCamera
 from recon.errors import InputError
+from recon.parallel import worker_context
 from recon.render import Lighting, Renderer, normal_to_image
 
 __all__ = ["SingleImageSetConfig", "render_views", "write_single_image_set", "view_name", "back_normal_map"]
@@ -223,7 +224,7 @@ def write_single_image_set(scan_dirs: Sequence[Path], out_dir: Path, cfg: Single
             written += n
             bar.update(len(views))
     else:
-        with ProcessPoolExecutor(max_workers=cfg.workers) as pool:
+        with ProcessPoolExecutor(max_workers=cfg.workers, mp_context=worker_context()) as pool:
             futures = {pool.submit(_render_scan, *job): job for job in jobs}
             for fut in as_completed(futures):
                 written += fut.result()

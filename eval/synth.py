@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Optional
 
 from recon.errors import InputError
+from recon.parallel import worker_context
 
 __all__ = ["ScanSetConfig", "write_scan_set", "scan_folder_name"]
 
@@ -77,7 +78,7 @@ def write_scan_set(out_dir: Path, cfg: ScanSetConfig, *, progress: bool = True) 
                 seconds.append(_make_scan(*job)["seconds"])
                 bar.update(1)
         else:
-            with ProcessPoolExecutor(max_workers=min(cfg.workers, len(jobs))) as pool:
+            with ProcessPoolExecutor(max_workers=min(cfg.workers, len(jobs)), mp_context=worker_context()) as pool:
                 for fut in as_completed([pool.submit(_make_scan, *job) for job in jobs]):
                     seconds.append(fut.result()["seconds"])
                     bar.update(1)

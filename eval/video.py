@@ -33,6 +33,7 @@ import numpy as np
 
 from recon.camera import PinholeCamera, ring_rig
 from recon.errors import InputError
+from recon.parallel import worker_context
 
 __all__ = ["VideoConfig", "write_video_set", "camera_folder"]
 
@@ -166,7 +167,7 @@ def write_video_set(out_dir: Path, cfg: VideoConfig, *, progress: bool = True, f
                 _render_frame(str(out_dir), cfg, f)
                 bar.update(1)
         else:
-            with ProcessPoolExecutor(max_workers=min(cfg.workers, len(todo))) as pool:
+            with ProcessPoolExecutor(max_workers=min(cfg.workers, len(todo)), mp_context=worker_context()) as pool:
                 for fut in as_completed([pool.submit(_render_frame, str(out_dir), cfg, f) for f in todo]):
                     fut.result()
                     bar.update(1)
