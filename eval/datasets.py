@@ -37,7 +37,15 @@ from recon.errors import InputError
 from recon.parallel import worker_context
 from recon.render import Lighting, Renderer, normal_to_image
 
-__all__ = ["SingleImageSetConfig", "render_views", "write_single_image_set", "view_name", "back_normal_map"]
+__all__ = [
+    "SingleImageSetConfig",
+    "render_views",
+    "write_single_image_set",
+    "view_name",
+    "back_normal_map",
+    "subject_coverage",
+    "coverage_flags",
+]
 
 
 @dataclass
@@ -61,6 +69,8 @@ class SingleImageSetConfig:
             raise InputError(f"resolutions: expected integers >= 16, got {list(self.resolutions)}")
         if any(not -60 <= p <= 60 for p in self.pitches_deg):
             raise InputError(f"pitches_deg: expected pitches within [-60, 60], got {list(self.pitches_deg)}")
+        if not self.margin > 0:
+            raise InputError(f"margin: expected a positive factor (1.1 leaves 5% around the subject), got {self.margin}")
         if self.workers < 1:
             raise InputError(f"workers: expected at least 1, got {self.workers}")
 
@@ -87,6 +97,22 @@ def back_normal_map(renderer: Renderer, front: OrthographicCamera, center, size,
     n = n[:, ::-1].copy()
     n[~mask] = 0
     return n, mask.copy()
+
+
+def subject_coverage(camera, points: np.ndarray) -> float:
+    """Fraction of the subject's points (M, 3) in front of ``camera`` and inside its image."""
+    return float(camera.visible(np.asarray(points, np.float64)).mean()) if len(points) else 0.0
+
+
+def coverage_flags(coverage: float, what: str) -> list[str]:
+    """Flags (and a warning) for an item whose camera misses part or all of the subject."""
+    import warnings
+
+    if coverage >= 1.0:
+        return []
+    flag = "camera does not see the subject" if coverage == 0 else f"subject {100 * (1 - coverage):.1f}% outside the image"
+    warnings.warn(f"{what}: {flag}; the item is flagged", stacklevel=2)
+    return [flag]
 
 
 def _background(rng: np.random.Generator, res: int, textured: bool) -> np.ndarray:
@@ -129,6 +155,7 @@ def render_views(mesh, views: Sequence[tuple[int, float, float]], cfg: SingleIma
             cam = OrthographicCamera.turntable(center, size, yaw, res, pitch_deg=pitch)
             bg = _background(np.random.default_rng(bg_seed), res, textured)
             out = renderer.render(cam, ("mask", "depth", "normal", "rgb"), lighting=light, background=bg)
+            coverage = subject_coverage(cam, mesh.vertices)
             back_n, back_mask = back_normal_map(renderer, cam, center, size, yaw, pitch)
             files[f"rgb_{res}.png"] = (np.clip(out["rgb"], 0, 1) * 255 + 0.5).astype(np.uint8)
             files[f"mask_{res}.png"] = out["mask"].astype(np.uint8) * 255
@@ -148,6 +175,8 @@ def render_views(mesh, views: Sequence[tuple[int, float, float]], cfg: SingleIma
             "background": "textured" if textured else "plain",
             "depth_units_m": 1e-4,
             "normal_encoding": "camera frame (x right, y down, z forward), (n + 1) / 2 * 255, 0 = background",
+            "subject_in_view": coverage,
+            "flags": coverage_flags(coverage, f"view yaw {yaw:g} pitch {pitch:g}"),
         }
         yield yaw, pitch, files
 

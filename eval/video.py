@@ -11,7 +11,8 @@ same reader loads a real download)::
     DIR/vertices/<frame>.npy       posed body vertices (V, 3), world metres
     DIR/params/<frame>.npy         {"Rh": (1, 3) axis-angle, "Th": (1, 3) m, "poses": (1, 3J), "shapes": (1, P)}
     DIR/scans/<frame>.ply          the clothed GT scan of the frame (world metres)
-    DIR/splits.json                training and held-out camera indices, body model, conventions
+    DIR/flags/<frame>.json         cameras that miss part of the subject (also warned)
+    DIR/splits.json                training and held-out camera indices, body model, conventions, flags
 
 ``vertices = canonical @ R(Rh)^T + Th`` as in Neural Body, where ``canonical`` is the
 body posed at the origin. The body model is anny (not SMPL): ``poses`` holds anny's
@@ -96,7 +97,7 @@ def _render_frame(out_dir: str, cfg: VideoConfig, frame: int) -> int:
     import cv2
     import trimesh
 
-    from eval.datasets import _background
+    from eval.datasets import _background, coverage_flags, subject_coverage
     from eval.scans import PoseSpec, generate_scan, random_scan_spec
     from recon.body import ANNY_BONE_NAMES
     from recon.render import Lighting, Renderer
@@ -116,7 +117,10 @@ def _render_frame(out_dir: str, cfg: VideoConfig, frame: int) -> int:
     rng = np.random.default_rng([cfg.seed, 7])  # one light and backdrop for the whole clip
     light = Lighting.random(rng)
     renderer = Renderer(mesh)
+    flags = []
     for c, cam in enumerate(cfg.cameras()):
+        for flag in coverage_flags(subject_coverage(cam, mesh.vertices), f"frame {frame}, camera {c}"):
+            flags.append({"frame": frame, "camera": c, "flag": flag})
         bg = _background(np.random.default_rng([cfg.seed, 11, c]), cfg.resolution, textured=True)
         img = renderer.render(cam, ("mask", "rgb"), lighting=light, background=bg)
         rgb = (np.clip(img["rgb"], 0, 1) * 255 + 0.5).astype(np.uint8)[..., ::-1]
@@ -137,6 +141,7 @@ def _render_frame(out_dir: str, cfg: VideoConfig, frame: int) -> int:
         "poses": poses[None],
         "shapes": np.array([list(spec.phenotype.to_dict().values())]),
     }
+    _atomic_save(out / "flags" / f"{frame}.json", lambda p: p.write_text(json.dumps(flags)))
     _atomic_save(out / "params" / f"{frame}.npy", lambda p: np.save(p, np.array(params, dtype=object), allow_pickle=True))
     return frame
 
@@ -155,7 +160,7 @@ def write_video_set(out_dir: Path, cfg: VideoConfig, *, progress: bool = True, f
         raise InputError(f"{out_dir} already holds a finished video (annots.npy); pass --force to redo missing frames")
     for sub in [camera_folder(c) for c in range(cfg.views)] + [f"mask/{camera_folder(c)}" for c in range(cfg.views)]:
         (out_dir / sub).mkdir(parents=True, exist_ok=True)
-    for sub in ("scans", "vertices", "params"):
+    for sub in ("scans", "vertices", "params", "flags"):
         (out_dir / sub).mkdir(exist_ok=True)
     todo = [f for f in range(cfg.frames) if not (out_dir / "params" / f"{f}.npy").is_file()]
     from tqdm import tqdm
@@ -176,6 +181,7 @@ def write_video_set(out_dir: Path, cfg: VideoConfig, *, progress: bool = True, f
     cams = cfg.cameras()
     ims = [[f"{camera_folder(c)}/{f:06d}.jpg" for c in range(cfg.views)] for f in range(cfg.frames)]
     train, test = cfg.splits()
+    flagged = [f for frame in range(cfg.frames) for f in json.loads((out_dir / "flags" / f"{frame}.json").read_text())]
     write_json(
         {
             "train_views": train,
@@ -184,9 +190,13 @@ def write_video_set(out_dir: Path, cfg: VideoConfig, *, progress: bool = True, f
             "body_model": "anny",
             "config": dataclasses.asdict(cfg),
             "conventions": "world Y up, metres; vertices = canonical @ R(Rh)^T + Th; annots.npy T in millimetres",
+            "flagged": flagged,
         },
         out_dir / "splits.json",
         force=True,
     )
     write_zju_annots(out_dir / "annots.npy", cams, ims, force=True)
-    return {"frames": cfg.frames, "rendered": len(todo), "views": cfg.views, "train_views": train, "test_views": test}
+    return {
+        "frames": cfg.frames, "rendered": len(todo), "views": cfg.views,
+        "train_views": train, "test_views": test, "flagged": flagged,
+    }  # fmt: skip

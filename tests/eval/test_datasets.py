@@ -89,3 +89,11 @@ def test_bad_input(tmp_path, scan_dirs):
         write_single_image_set(scan_dirs, tmp_path / "o", SingleImageSetConfig(resolutions=(8,)), progress=False)
     with pytest.raises(InputError, match="parent .* does not exist"):
         write_single_image_set(scan_dirs, tmp_path / "no" / "o", SingleImageSetConfig(resolutions=(32,)), progress=False)
+
+
+def test_view_that_crops_the_subject_is_flagged(tmp_path, scan_dirs):
+    cfg = SingleImageSetConfig(yaw_step_deg=360, resolutions=(32,), workers=1, margin=0.25)
+    with pytest.warns(UserWarning, match="outside the image"):
+        write_single_image_set(scan_dirs[:1], tmp_path / "set", cfg, progress=False)
+    view = json.loads((tmp_path / "set" / "scan_000" / "views" / view_name(0.0, 0.0) / "view.json").read_text())
+    assert view["subject_in_view"] < 1 and view["flags"]

@@ -67,3 +67,11 @@ def test_resume_and_refusal(video, tmp_path):
     assert counts["rendered"] == 1 and (out / "params" / "1.npy").is_file()
     with pytest.raises(InputError, match="train_views"):
         VideoConfig(views=2, train_views=3).validate()
+
+
+def test_camera_that_misses_the_subject_is_flagged(tmp_path):
+    cfg = VideoConfig(frames=1, views=2, train_views=1, resolution=32, radius=1.2, tiny=True, workers=1)
+    with pytest.warns(UserWarning, match="outside the image"):
+        counts = write_video_set(tmp_path / "close", cfg, progress=False)
+    assert counts["flagged"] and {f["camera"] for f in counts["flagged"]} <= {0, 1}
+    assert json.loads((tmp_path / "close" / "splits.json").read_text())["flagged"] == counts["flagged"]
