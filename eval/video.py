@@ -74,7 +74,8 @@ class VideoConfig:
         )  # fmt: skip
 
     def splits(self) -> tuple[list[int], list[int]]:
-        train = sorted({int(round(k * self.views / self.train_views)) % self.views for k in range(self.train_views)})
+        # evenly spaced, rounding halves up (Python's round() would send 4.5 to 4)
+        train = sorted({int(k * self.views / self.train_views + 0.5) % self.views for k in range(self.train_views)})
         return train, [c for c in range(self.views) if c not in train]
 
 

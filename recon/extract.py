@@ -186,7 +186,7 @@ def _signed(values: np.ndarray, level: float, inside_above: bool) -> np.ndarray:
     return g
 
 
-def _check_has_surface(g: np.ndarray, values: np.ndarray, level: float, inside_above: bool, where: str) -> None:
+def _check_has_surface(g: np.ndarray, values: np.ndarray, level: float, where: str) -> None:
     inside = g > 0
     if inside.all() or not inside.any():
         lo, hi = float(values.min()), float(values.max())
@@ -676,7 +676,7 @@ class Extractor:
                 bar.close()
         stats.evaluations = grid.num_points
         g = _signed(values, level, field.inside_above).reshape(grid.shape)
-        _check_has_surface(g, values, level, field.inside_above, "grid samples")
+        _check_has_surface(g, values, level, "grid samples")
         del values
         with watch("marching_cubes"):
             B = _block_size(grid.shape, self.config.coarse_resolution)
@@ -709,11 +709,8 @@ class Extractor:
             lat_g = np.full(lat.shape[:3], _VIRTUAL, np.float32)
             lat_g[real] = sb.eval_fn(lat[real])
             sb._store(lat[real], lat_g[real])
-        values_seen = lat_g[real]
-        _check_has_surface(
-            values_seen, _unsigned(values_seen, level, field.inside_above), level, field.inside_above,
-            "coarse samples",
-        )
+        g_seen = lat_g[real]
+        _check_has_surface(g_seen, _unsigned(g_seen, level, field.inside_above), level, "coarse samples")
         lattice_sign = lat_g > 0
         with watch("refine"):
             mixed = sb._cell_mixed(lattice_sign[None])[0]
