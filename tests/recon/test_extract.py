@@ -53,7 +53,13 @@ def test_adaptive_sign_grid_equals_dense(name, resolution):
     field = FIELDS[name]()
     a, d = _run(field, resolution), _run(field, resolution, dense=True)
     assert a.sign_grid.shape == d.sign_grid.shape == a.grid.shape
-    assert int((a.sign_grid != d.sign_grid).sum()) == 0
+    wrong = a.sign_grid != d.sign_grid
+    # the message says enough to tell a refinement miss from a sign-grid bookkeeping error
+    assert not wrong.any(), (
+        f"{int(wrong.sum())} samples differ at {np.argwhere(wrong)[:5].tolist()}; evaluated there: "
+        f"{a.evaluated_grid[wrong][:5].tolist()}; adaptive inside: {a.sign_grid[wrong][:5].tolist()}; "
+        f"faces {len(a.mesh.faces)} vs {len(d.mesh.faces)}; rounds {a.stats.refinement_rounds}"
+    )
     assert a.stats.evaluations < d.stats.evaluations
     # same grid, same signs, same values where it matters, same blocks -> the very same mesh
     assert len(a.mesh.faces) == len(d.mesh.faces)
