@@ -227,12 +227,9 @@ def write_single_image_set(scan_dirs: Sequence[Path], out_dir: Path, cfg: Single
 
     Resumable: finished views are skipped. Returns counts."""
     cfg.validate()
-    out_dir = Path(out_dir)
-    if not out_dir.parent.is_dir():
-        raise InputError(f"output folder {out_dir}: its parent {out_dir.parent} does not exist")
-    out_dir.mkdir(exist_ok=True)
-    if not os.access(out_dir, os.W_OK):
-        raise InputError(f"output folder {out_dir} is not writable")
+    from recon.io import prepare_output_folder
+
+    out_dir = prepare_output_folder(out_dir)
     views = cfg.views()
     scan_dirs = [Path(d) for d in scan_dirs]
     for d in scan_dirs:

@@ -8,7 +8,6 @@ stopped and never mistakes a half-written scan for a finished one.
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,12 +56,9 @@ def _make_scan(seed: int, folder: str, tiny: bool, voxel_size: Optional[float]) 
 def write_scan_set(out_dir: Path, cfg: ScanSetConfig, *, progress: bool = True) -> dict:
     """Generate ``cfg.count`` scans into ``out_dir`` (created if its parent exists)."""
     cfg.validate()
-    out_dir = Path(out_dir)
-    if not out_dir.parent.is_dir():
-        raise InputError(f"output folder {out_dir}: its parent {out_dir.parent} does not exist")
-    out_dir.mkdir(exist_ok=True)
-    if not os.access(out_dir, os.W_OK):
-        raise InputError(f"output folder {out_dir} is not writable")
+    from recon.io import prepare_output_folder
+
+    out_dir = prepare_output_folder(out_dir)
     jobs = []
     for i in range(cfg.count):
         folder = out_dir / scan_folder_name(i)

@@ -150,13 +150,10 @@ def _render_frame(out_dir: str, cfg: VideoConfig, frame: int) -> int:
 def write_video_set(out_dir: Path, cfg: VideoConfig, *, progress: bool = True, force: bool = False) -> dict:
     """Write the clip into ``out_dir`` (created if its parent exists); resumable."""
     from recon.camera_io import write_zju_annots
-    from recon.io import write_json
+    from recon.io import prepare_output_folder, write_json
 
     cfg.validate()
-    out_dir = Path(out_dir)
-    if not out_dir.parent.is_dir():
-        raise InputError(f"output folder {out_dir}: its parent {out_dir.parent} does not exist")
-    out_dir.mkdir(exist_ok=True)
+    out_dir = prepare_output_folder(out_dir)
     if (out_dir / "annots.npy").exists() and not force:
         raise InputError(f"{out_dir} already holds a finished video (annots.npy); pass --force to redo missing frames")
     for sub in [camera_folder(c) for c in range(cfg.views)] + [f"mask/{camera_folder(c)}" for c in range(cfg.views)]:

@@ -61,6 +61,7 @@ __all__ = [
     "atomic_output",
     "atomic_write",
     "check_output_path",
+    "prepare_output_folder",
     "read_mesh",
     "write_json",
     "write_mesh",
@@ -143,6 +144,20 @@ def check_output_path(
     if not os.access(parent, os.W_OK | os.X_OK):
         raise InputError(f"cannot write {target}: folder {parent} is not writable")
     return target
+
+
+def prepare_output_folder(path: PathLike) -> pathlib.Path:
+    """The output folder of a long, resumable job: created if missing (its parent must
+    exist, so a typo in a path is an error, not a new tree), and checked writable."""
+    folder = pathlib.Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"output folder {folder} exists and is not a folder")
+    if not folder.parent.is_dir():
+        raise InputError(f"output folder {folder}: its parent {folder.parent} does not exist")
+    folder.mkdir(exist_ok=True)
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"output folder {folder} is not writable")
+    return folder
 
 
 def _umask() -> int:
