@@ -241,7 +241,8 @@ SYNTH_VERBS: dict[str, type] = {
     "single-image": SynthSingleImageCommand,
     "video": SynthVideoCommand,
 }
-VERBS: dict[str, type] = {"extract": ExtractCommand, "eval": EvalCommand}
+
+
 @dataclass
 class BenchSynthCommand:
     """Benchmark synthetic data generation: scans and 512² single-image views (JSON)."""
@@ -262,11 +263,12 @@ class BenchSynthCommand:
         return run_bench_synth(self)
 
 
+VERBS: dict[str, type] = {"extract": ExtractCommand, "eval": EvalCommand}
 BENCH_VERBS: dict[str, type] = {
-    "synth": BenchSynthCommand,
     "extract": BenchExtractCommand,
     "render": BenchRenderCommand,
     "eval": BenchEvalCommand,
+    "synth": BenchSynthCommand,
 }
 
 
