@@ -11,8 +11,7 @@ For each test mesh size it times, in one run on this machine:
 * **slow**: the evaluator of PIFuHD (and ICON's first release): ``trimesh.sample`` +
   ``trimesh.proximity.closest_point`` in both directions, on ``slow_points`` points
   per direction (it takes seconds per 100k points), its time scaled linearly to
-  ``samples``. ``trimesh.proximity`` needs the optional ``rtree`` package; without it
-  the same algorithm runs with a k-d tree broad phase (recorded as ``slow_backend``).
+  ``samples`` (``trimesh.proximity`` uses ``rtree``, one of recon's dependencies).
 
 Test meshes: marching cubes (``recon.extract``) of the built-in 1.8 m stick figure
 (``capsules``) at grid resolutions giving ~30k and ~200k faces; the prediction is the
@@ -76,45 +75,13 @@ def bench_meshes(resolution: int) -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
     return pred, gt
 
 
-def _closest_distance_kdtree(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
-    """``trimesh.proximity.closest_point``'s algorithm with a k-d tree broad phase in
-    place of its r-tree: candidate triangles within (distance to the nearest vertex +
-    largest triangle radius) of the point, then trimesh's exact closest point."""
-    from scipy.spatial import cKDTree
-
-    tri = np.asarray(mesh.triangles)
-    centroid = tri.mean(1)
-    reach = float(np.linalg.norm(tri - centroid[:, None], axis=2).max())
-    bound, _ = cKDTree(mesh.vertices).query(points)
-    candidates = cKDTree(centroid).query_ball_point(points, bound + reach + 1e-9)
-    counts = np.array([len(c) for c in candidates])
-    pair_point = np.repeat(np.arange(len(points)), counts)
-    pair_tri = np.concatenate([np.asarray(c, np.int64) for c in candidates])
-    closest = trimesh.triangles.closest_point(tri[pair_tri], points[pair_point])
-    dist = np.linalg.norm(closest - points[pair_point], axis=1)
-    return np.minimum.reduceat(dist, np.concatenate([[0], np.cumsum(counts)[:-1]]))
-
-
-def _slow_backend() -> str:
-    try:
-        import rtree  # noqa: F401
-
-        return "trimesh.proximity.closest_point"
-    except ImportError:
-        return "trimesh.triangles.closest_point + k-d tree broad phase (rtree not installed)"
-
-
 def slow_chamfer_p2s(pred: trimesh.Trimesh, gt: trimesh.Trimesh, points: int, seed: int = 0) -> dict:
     """PIFuHD's evaluator (``get_chamfer_dist`` / ``get_surface_dist``): trimesh surface
     samples, ``trimesh.proximity.closest_point`` to the other mesh, means in cm."""
     sample_pred, _ = trimesh.sample.sample_surface(pred, points, seed=seed)
     sample_gt, _ = trimesh.sample.sample_surface(gt, points, seed=seed + 1)
-    if _slow_backend().startswith("trimesh.proximity"):
-        _, d_pg, _ = trimesh.proximity.closest_point(gt, sample_pred)
-        _, d_gp, _ = trimesh.proximity.closest_point(pred, sample_gt)
-    else:
-        d_pg = _closest_distance_kdtree(gt, sample_pred)
-        d_gp = _closest_distance_kdtree(pred, sample_gt)
+    _, d_pg, _ = trimesh.proximity.closest_point(gt, sample_pred)  # needs rtree (a dependency)
+    _, d_gp, _ = trimesh.proximity.closest_point(pred, sample_gt)
     return {
         "p2s_cm": 100 * float(d_pg.mean()),
         "p2s_gt_to_pred_cm": 100 * float(d_gp.mean()),
@@ -146,7 +113,7 @@ def bench_eval(cfg: Any) -> dict:
     if any(r < 16 for r in cfg.resolutions):
         raise InputError(f"--resolutions: expected integers >= 16, got {list(cfg.resolutions)}")
     rows = []
-    backend = _slow_backend()
+    backend = "trimesh.proximity.closest_point"
     load_start = os.getloadavg()
     for res in cfg.resolutions:
         pred, gt = bench_meshes(res)
