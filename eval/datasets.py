@@ -195,7 +195,7 @@ def _write_files(folder: Path, files: dict) -> None:
 
 
 def _render_scan(scan_dir: str, out_dir: str, views: list, cfg: SingleImageSetConfig, index: int) -> int:
-    from recon.io import read_mesh
+    from recon.io import current_umask, read_mesh
 
     scan_dir, out_dir = Path(scan_dir), Path(out_dir)
     todo = [(k, *v) for k, v in enumerate(views) if not (out_dir / "views" / view_name(*v)).is_dir()]
@@ -212,6 +212,7 @@ def _render_scan(scan_dir: str, out_dir: str, views: list, cfg: SingleImageSetCo
     for yaw, pitch, files in render_views(mesh, todo, cfg, (cfg.seed, index)):
         final = out_dir / "views" / view_name(yaw, pitch)
         tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}."))
+        os.chmod(tmp, 0o777 & ~current_umask())  # mkdtemp makes 0700; a finished view is an ordinary folder
         try:
             _write_files(tmp, files)
             os.replace(tmp, final)

@@ -24,6 +24,8 @@ from eval.datasets import SingleImageSetConfig  # noqa: E402
 from eval.metrics import EvalConfig  # noqa: E402
 from eval.synth import ScanSetConfig  # noqa: E402
 from eval.video import VideoConfig  # noqa: E402
+from eval.bench_digitize import BenchDigitizeConfig  # noqa: E402
+from pifu.train_config import TrainConfig as PifuTrainConfig  # noqa: E402
 
 __all__ = ["main", "ExtractCommand"]
 
@@ -263,12 +265,134 @@ class BenchSynthCommand:
         return run_bench_synth(self)
 
 
-VERBS: dict[str, type] = {"extract": ExtractCommand, "eval": EvalCommand}
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def _default_post() -> PostConfig:
+    return PostConfig(keep_largest=True)
+
+
+@dataclass
+class DigitizeCommand:
+    """Digitize a person from one image (or a folder of images) into a watertight mesh (PIFu)."""
+
+    image: Path = field(metadata={"help": "RGB/RGBA image, or a folder of images", "positional": True})
+    output: Path = field(metadata={"help": "output mesh (.ply/.obj/.glb), or a folder for a folder of images", "aliases": ("-o",)})
+    mask: Optional[Path] = field(
+        default=None,
+        metadata={"help": "subject mask (white = person), or a folder of masks named like the images; "
+                          "default: the alpha channel, else GrabCut"},
+    )
+    camera: Optional[Path] = field(
+        default=None,
+        metadata={"help": "camera JSON (as recon synth writes): the mesh comes out in its world frame; or a folder "
+                          "of <image stem>.json; default: the image's own orthographic frame"},
+    )
+    checkpoint: Optional[Path] = field(
+        default=None, metadata={"help": "model.safetensors from recon train pifu (default: the shipped small model)"}
+    )
+    resolution: int = field(default=256, metadata={"help": "extraction grid resolution along the view cube"})
+    dense: bool = field(default=False, metadata={"help": "evaluate the dense grid instead of adaptively"})
+    colors: bool = field(default=True, metadata={"help": "vertex colours sampled from the image (front projection)"})
+    subject_size_m: float = field(
+        default=1.7, metadata={"help": "without a camera: the larger side of the subject's mask box in metres"}
+    )
+    subject_depth_m: Optional[float] = field(
+        default=None, metadata={"help": "with a camera: camera depth of the subject's centre (default: width/scale)"}
+    )
+    device: str = field(default="auto", metadata={"help": "auto, cpu or cuda"})
+    post: PostConfig = field(default_factory=_default_post, metadata={"group": "post-processing"})
+    stats: Optional[Path] = field(default=None, metadata={"help": "write a JSON record of the run here"})
+    force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+
+    def main(self) -> int:
+        from pifu import load_reconstructor
+        from recon.camera import load_camera
+        from recon.io import check_output_path, prepare_output_folder, write_json, write_mesh
+
+        from .extract import ExtractConfig
+
+        if not self.image.exists():
+            raise InputError(f"image {self.image}: no such file or folder")
+        jobs = []  # (image, mask, camera file, output)
+        if self.image.is_dir():
+            images = sorted(p for p in self.image.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            if not images:
+                raise InputError(f"image folder {self.image}: no images inside (expected {', '.join(IMAGE_SUFFIXES)})")
+            for name, path in (("mask", self.mask), ("camera", self.camera)):
+                if path is not None and not path.is_dir():
+                    raise InputError(f"--{name} {path}: expected a folder when IMAGE is a folder")
+            out_dir = prepare_output_folder(self.output)
+            for img in images:
+                mask = None
+                if self.mask is not None:
+                    found = sorted(p for p in self.mask.iterdir() if p.stem == img.stem)
+                    if not found:
+                        raise InputError(f"mask folder {self.mask}: no mask for {img.name} (expected {img.stem}.<ext>)")
+                    mask = found[0]
+                cam = None
+                if self.camera is not None:
+                    cam = self.camera / f"{img.stem}.json"
+                    if not cam.is_file():
+                        raise InputError(f"camera folder {self.camera}: no {cam.name} for {img.name}")
+                jobs.append((img, mask, cam, check_output_path(out_dir / f"{img.stem}.ply", force=self.force)))
+        else:
+            jobs.append((self.image, self.mask, self.camera, check_output_path(self.output, force=self.force)))
+        if self.stats is not None:
+            check_output_path(self.stats, force=self.force, suffixes=(".json",))
+        device = ("cuda" if _cuda() else "cpu") if self.device == "auto" else self.device
+        rec = load_reconstructor(self.checkpoint, device)
+        records = []
+        for img, mask, cam, out in jobs:
+            camera = load_camera(cam) if cam is not None else None
+            mesh, record = rec.digitize(
+                img, mask, camera, extract=ExtractConfig(resolution=self.resolution, dense=self.dense),
+                post=self.post, colors=self.colors, subject_depth_m=self.subject_depth_m,
+                subject_size_m=self.subject_size_m,
+            )
+            write_mesh(mesh, out, force=self.force)
+            record["output"] = str(out)
+            records.append(record)
+            for note in record["notes"]:
+                print(f"note: {note}", file=sys.stderr)
+            print(
+                f"wrote {out}: {record['vertices']} vertices, {record['faces']} faces, "
+                f"watertight={record['watertight']}; {record['seconds']['total']:.2f} s"
+            )
+        if self.stats is not None:
+            write_json(records[0] if len(records) == 1 else {"images": records}, self.stats, force=self.force)
+        return 0
+
+
+def _cuda() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
+
+
+@dataclass
+class TrainPifuCommand(PifuTrainConfig):
+    """Train a PIFu model on a single-image set (one process; under torchrun: DDP)."""
+
+
+@dataclass
+class BenchDigitizeCommand(BenchDigitizeConfig):
+    """Benchmark single-image digitization on held-out synthetic views: Chamfer/P2S/Normal and seconds (JSON + chart)."""
+
+    def main(self) -> int:
+        from eval.bench_digitize import run_bench_digitize
+
+        return run_bench_digitize(self)
+
+
+VERBS: dict[str, type] = {"extract": ExtractCommand, "eval": EvalCommand, "digitize": DigitizeCommand}
+TRAIN_VERBS: dict[str, type] = {"pifu": TrainPifuCommand}
 BENCH_VERBS: dict[str, type] = {
     "extract": BenchExtractCommand,
     "render": BenchRenderCommand,
     "eval": BenchEvalCommand,
     "synth": BenchSynthCommand,
+    "digitize": BenchDigitizeCommand,
 }
 
 
@@ -284,6 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(command_cls=cls)
     groups = {
         "synth": ("Generate synthetic ground truth: scans, single-image sets, multi-view videos.", SYNTH_VERBS),
+        "train": ("Train a method's model.", TRAIN_VERBS),
         "bench": ("Benchmarks that print figures and write JSON (+ a chart).", BENCH_VERBS),
     }
     for group, (help_text, verbs) in groups.items():

@@ -61,6 +61,7 @@ __all__ = [
     "atomic_output",
     "atomic_write",
     "check_output_path",
+    "current_umask",
     "prepare_output_folder",
     "read_mesh",
     "write_json",
@@ -160,7 +161,7 @@ def prepare_output_folder(path: PathLike) -> pathlib.Path:
     return folder
 
 
-def _umask() -> int:
+def current_umask() -> int:
     """The process umask, read without changing it where possible (thread-safe)."""
     with contextlib.suppress(OSError, ValueError):
         with open("/proc/self/status", encoding="ascii") as status:
@@ -210,7 +211,7 @@ def atomic_output(
         finally:
             os.close(fd)
         # NamedTemporaryFile creates 0600 files; give the usual mode of a new file.
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, 0o666 & ~current_umask())
         if not force and target.exists():  # appeared while we were writing
             raise OutputExistsError(
                 f"output file {target} already exists; pass --force (force=True) to overwrite it"

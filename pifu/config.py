@@ -1,0 +1,167 @@
+"""PIFu configuration: plain dataclasses, saved as JSON beside the weights.
+
+A checkpoint stores its :class:`PifuConfig` as a plain dict (never a pickled object),
+and :func:`config_from_dict` refuses unknown or missing keys, so a checkpoint written
+by a different version of the code fails with a message instead of a wrong model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from recon.errors import InputError
+
+__all__ = [
+    "EncoderConfig",
+    "HeadConfig",
+    "PifuConfig",
+    "NAMED_CONFIGS",
+    "named_config",
+    "config_to_dict",
+    "config_from_dict",
+    "CONFIG_FORMAT",
+]
+
+CONFIG_FORMAT = "recon-pifu-config/1"
+
+
+@dataclass
+class EncoderConfig:
+    """Stacked-hourglass image encoder (PIFu's HGFilter)."""
+
+    stacks: int = field(default=4, metadata={"help": "hourglass stacks (each one is supervised)"})
+    depth: int = field(default=2, metadata={"help": "recursion depth of each hourglass"})
+    channels: int = field(default=256, metadata={"help": "feature channels of every hourglass (and the output)"})
+    stem_channels: int = field(default=64, metadata={"help": "channels of the 7x7 stem convolution"})
+    downsample: Literal[2, 4] = field(
+        default=4, metadata={"help": "feature map = image / this (PIFu: 4, a stride-2 stem plus one pooling)"}
+    )
+    groups: int = field(default=32, metadata={"help": "GroupNorm groups (must divide every channel count)"})
+
+    def validate(self) -> None:
+        if self.stacks < 1 or self.depth < 1:
+            raise InputError(f"encoder: expected stacks >= 1 and depth >= 1, got {self.stacks}, {self.depth}")
+        if self.downsample not in (2, 4):
+            raise InputError(f"encoder.downsample: expected 2 or 4, got {self.downsample}")
+        # ConvBlocks split their output into 1/2, 1/4, 1/4, each normalised in groups; the
+        # stem feeds a block of twice its width.
+        for name, c in (("channels", self.channels), ("2 x stem_channels", 2 * self.stem_channels)):
+            if c < 4 * self.groups or c % (4 * self.groups):
+                raise InputError(f"encoder.{name}: expected a multiple of 4 x groups ({4 * self.groups}), got {c}")
+
+
+@dataclass
+class HeadConfig:
+    """The occupancy MLP on [pixel-aligned feature, depth] (PIFu's SurfaceClassifier)."""
+
+    hidden: tuple[int, ...] = field(
+        default=(1024, 512, 256, 128), metadata={"help": "hidden widths (PIFu: 1024 512 256 128)"}
+    )
+    skip_layers: tuple[int, ...] = field(
+        default=(1, 2, 3),
+        metadata={"help": "hidden layers (0-based) that also receive the input feature (PIFu: 1 2 3)"},
+    )
+    negative_slope: float = field(default=0.01, metadata={"help": "leaky ReLU slope"})
+
+    def validate(self) -> None:
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise InputError(f"head.hidden: expected positive widths, got {list(self.hidden)}")
+        if any(not 0 < s < len(self.hidden) for s in self.skip_layers):
+            raise InputError(
+                f"head.skip_layers: expected indices in 1..{len(self.hidden) - 1}, got {list(self.skip_layers)}"
+            )
+
+
+@dataclass
+class PifuConfig:
+    """A pixel-aligned implicit function: the model and the frame it sees the world in."""
+
+    name: str = "paper"
+    image_size: int = field(default=512, metadata={"help": "square input image size in pixels"})
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    head: HeadConfig = field(default_factory=HeadConfig)
+    projection: Literal["orthographic", "weak-perspective"] = field(
+        default="orthographic",
+        metadata={"help": "how query points project into the image (weak perspective: one scale per image)"},
+    )
+    margin: float = field(
+        default=1.1,
+        metadata={"help": "crop size = margin x the subject's larger mask side (as the synthetic views are framed)"},
+    )
+
+    def validate(self) -> None:
+        if self.image_size < 32 or self.image_size % (8 * self.encoder.downsample):
+            raise InputError(
+                f"image_size: expected a multiple of {8 * self.encoder.downsample} >= 32, got {self.image_size}"
+            )
+        if not self.margin >= 1.0:
+            raise InputError(f"margin: expected a factor >= 1 around the subject, got {self.margin}")
+        self.encoder.validate()
+        self.head.validate()
+
+    @property
+    def feature_dim(self) -> int:
+        """Input width of the head: image features plus one depth channel."""
+        return self.encoder.channels + 1
+
+
+def _small() -> PifuConfig:
+    return PifuConfig(
+        name="small",
+        image_size=256,
+        encoder=EncoderConfig(stacks=2, depth=2, channels=64, stem_channels=32, downsample=4, groups=8),
+        head=HeadConfig(hidden=(256, 128, 64), skip_layers=(1, 2)),
+    )
+
+
+NAMED_CONFIGS = {"paper": PifuConfig, "small": _small}
+
+
+def named_config(name: str) -> PifuConfig:
+    """``"paper"`` (PIFu's size, about 15.6 M parameters) or ``"small"`` (trains on a CPU)."""
+    if name not in NAMED_CONFIGS:
+        raise InputError(f"config: expected one of {sorted(NAMED_CONFIGS)}, got {name!r}")
+    cfg = NAMED_CONFIGS[name]()
+    cfg.validate()
+    return cfg
+
+
+def config_to_dict(cfg: Any) -> dict:
+    """A dataclass config as plain JSON-able data (tuples become lists)."""
+    d = dataclasses.asdict(cfg)
+    return {"format": CONFIG_FORMAT, **d} if isinstance(cfg, PifuConfig) else d
+
+
+def _build(cls: type, data: Any, where: str):
+    if not isinstance(data, dict):
+        raise InputError(f"{where}: expected a mapping, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    missing = sorted(n for n, f in fields.items() if n not in data)
+    if unknown or missing:
+        raise InputError(
+            f"{where}: does not match this version of the code (unknown keys {unknown}, missing keys {missing})"
+        )
+    kwargs = {}
+    for name, f in fields.items():
+        value = data[name]
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        if dataclasses.is_dataclass(default):
+            value = _build(type(default), value, f"{where}.{name}")
+        elif isinstance(default, tuple):
+            value = tuple(value)
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+def config_from_dict(data: dict, where: str = "config") -> PifuConfig:
+    """The inverse of :func:`config_to_dict`; refuses a config of another format or shape."""
+    if not isinstance(data, dict) or data.get("format") != CONFIG_FORMAT:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise InputError(f"{where}: expected format {CONFIG_FORMAT!r}, found {found!r}")
+    data = {k: v for k, v in data.items() if k != "format"}
+    cfg = _build(PifuConfig, data, where)
+    cfg.validate()
+    return cfg

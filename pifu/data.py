@@ -1,0 +1,336 @@
+"""Training data: occupancy samples around synthetic scans, seen through their views.
+
+Per scan, :func:`occupancy_samples` draws points on the surface perturbed by Gaussian
+noise (one share per ``sigmas_m``, in metres) plus uniform points in a box around the
+scan, labels them inside/outside by libigl's fast winding number, and caches them
+(``<scan>/cache/pifu_samples_<key>.npz``, written atomically; the key hashes every
+parameter, so a changed setting never reads a stale cache).
+
+:class:`SingleImageDataset` reads a single-image set (``recon synth single-image``)
+and yields, per view: the cropped, augmented image the network sees and points in
+that view's normalised coordinates with their labels, balanced half inside, half
+outside. Every random choice comes from ``(seed, epoch, index)``, so a run and its
+resumption see the same data.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from recon.camera import OrthographicCamera
+from recon.errors import InputError
+
+from .frame import ViewFrame
+from .image import crop_square, subject_box
+
+__all__ = ["SamplingConfig", "AugmentConfig", "occupancy_samples", "list_views", "SingleImageDataset", "ViewRecord"]
+
+
+@dataclass
+class SamplingConfig:
+    """Where occupancy is supervised."""
+
+    points_per_view: int = field(default=5000, metadata={"help": "points per training image (PIFu: 5000)"})
+    sigmas_m: tuple[float, ...] = field(
+        default=(0.05,),
+        metadata={"help": "std. devs (m) of the Gaussian offsets from the surface, one equal share each (PIFu: 0.05)"},
+    )
+    uniform_fraction: float = field(
+        default=1 / 16, metadata={"help": "share of points drawn uniformly in the view cube (PIFu: 1/16)"}
+    )
+    balance: bool = field(default=True, metadata={"help": "draw half the points inside and half outside"})
+    cache_points: int = field(default=200_000, metadata={"help": "cached surface points per scan and sigma"})
+    sample_seed: int = field(default=0, metadata={"help": "seed of the cached samples"})
+
+    def validate(self) -> None:
+        if self.points_per_view < 2:
+            raise InputError(f"points_per_view: expected at least 2, got {self.points_per_view}")
+        if not self.sigmas_m or any(not s > 0 for s in self.sigmas_m):
+            raise InputError(f"sigmas_m: expected positive standard deviations in metres, got {list(self.sigmas_m)}")
+        if not 0 <= self.uniform_fraction < 1:
+            raise InputError(f"uniform_fraction: expected a share in [0, 1), got {self.uniform_fraction}")
+
+    def cache_key(self) -> str:
+        d = {"sigmas_m": list(self.sigmas_m), "cache_points": self.cache_points, "seed": self.sample_seed, "v": 1}
+        return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
+
+
+@dataclass
+class AugmentConfig:
+    """Image and frame augmentation (the camera always follows the pixels)."""
+
+    scale_range: tuple[float, float] = field(default=(0.9, 1.1), metadata={"help": "random zoom of the crop"})
+    shift_fraction: float = field(default=0.05, metadata={"help": "random shift, as a fraction of the crop side"})
+    flip: bool = field(default=True, metadata={"help": "mirror half the images left-right"})
+    jitter: float = field(default=0.2, metadata={"help": "brightness/contrast/saturation jitter amplitude"})
+    hue: float = field(default=0.05, metadata={"help": "hue jitter amplitude (fraction of a turn)"})
+    blur_probability: float = field(default=0.2, metadata={"help": "share of images blurred"})
+    blur_sigma_px: float = field(default=1.5, metadata={"help": "largest blur (pixels of the network input)"})
+    background_probability: float = field(
+        default=0.5, metadata={"help": "share of images composited over a new random background"}
+    )
+    mask_jitter_px: int = field(default=2, metadata={"help": "largest dilation/erosion of the input mask (pixels)"})
+
+    @classmethod
+    def none(cls) -> "AugmentConfig":
+        return cls((1.0, 1.0), 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
+
+
+# ----------------------------------------------------------------------------- samples
+
+
+def occupancy_samples(scan_dir: Path, cfg: SamplingConfig) -> dict[str, np.ndarray]:
+    """Cached labelled samples of one scan: ``surface`` (S, K, 3) float32 per sigma,
+    ``surface_inside`` (S, K) bool, ``uniform`` (U, 3), ``uniform_inside`` (U,), in the
+    scan's world frame (metres)."""
+    import igl
+    import trimesh
+
+    from recon.io import read_mesh
+
+    scan_dir = Path(scan_dir)
+    path = scan_dir / "cache" / f"pifu_samples_{cfg.cache_key()}.npz"
+    if path.is_file():
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    mesh = read_mesh(scan_dir / "scan.ply")
+    V, F = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    rng = np.random.default_rng([cfg.sample_seed, int(hashlib.sha1(scan_dir.name.encode()).hexdigest()[:8], 16)])
+    lo, hi = mesh.bounds
+    center, extent = (lo + hi) / 2, float((hi - lo).max())
+    surface = []
+    for k, sigma in enumerate(cfg.sigmas_m):
+        pts, _ = trimesh.sample.sample_surface(mesh, cfg.cache_points, seed=int(rng.integers(2**31)))
+        surface.append(pts + rng.normal(0, sigma, pts.shape))
+    surface = np.stack(surface)
+    # uniform points in a box holding every view cube a turntable camera can frame
+    # (a vertical cylinder of radius side/sqrt 2 around the centre), side = 1.3 x extent
+    half = 0.65 * extent * np.array([np.sqrt(2), 1.0, np.sqrt(2)])
+    uniform = center + rng.uniform(-1, 1, (cfg.cache_points // 4, 3)) * half
+    q = np.concatenate([surface.reshape(-1, 3), uniform])
+    inside = igl.fast_winding_number(V, F, q) > 0.5
+    out = {
+        "surface": surface.astype(np.float32),
+        "surface_inside": inside[: surface.shape[0] * surface.shape[1]].reshape(surface.shape[:2]),
+        "uniform": uniform.astype(np.float32),
+        "uniform_inside": inside[surface.shape[0] * surface.shape[1]:],
+    }
+    path.parent.mkdir(exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, **out)
+    os.replace(tmp, path)
+    return out
+
+
+# ----------------------------------------------------------------------------- views
+
+
+@dataclass
+class ViewRecord:
+    scan_dir: Path
+    view_dir: Path
+    resolution: int
+
+
+def _view_resolution(view_dir: Path, wanted: int) -> int:
+    have = sorted(int(p.stem.split("_")[1]) for p in view_dir.glob("rgb_*.png"))
+    if not have:
+        raise InputError(f"view {view_dir}: no rgb_<R>.png (expected a view written by `recon synth single-image`)")
+    bigger = [r for r in have if r >= wanted]
+    return bigger[0] if bigger else have[-1]
+
+
+def list_views(root: Path, image_size: int, scans: list[str] | None = None) -> list[ViewRecord]:
+    """Every finished view (``view.json`` present) of a single-image set, sorted."""
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError(f"single-image set {root}: no such folder")
+    out = []
+    for scan_dir in sorted(p for p in root.iterdir() if p.is_dir() and (p / "scan.ply").is_file()):
+        if scans is not None and scan_dir.name not in scans:
+            continue
+        for view_dir in sorted((scan_dir / "views").glob("y*")):
+            if (view_dir / "view.json").is_file():
+                out.append(ViewRecord(scan_dir, view_dir, _view_resolution(view_dir, image_size)))
+    if not out:
+        raise InputError(f"single-image set {root}: no finished views (expected <scan>/views/<view>/view.json)")
+    return out
+
+
+def _read_view(rec: ViewRecord) -> tuple[np.ndarray, np.ndarray, OrthographicCamera]:
+    import cv2
+
+    from recon.camera import camera_from_dict
+
+    r = rec.resolution
+    rgb = cv2.imread(str(rec.view_dir / f"rgb_{r}.png"), cv2.IMREAD_COLOR)
+    mask = cv2.imread(str(rec.view_dir / f"mask_{r}.png"), cv2.IMREAD_GRAYSCALE)
+    if rgb is None or mask is None:
+        raise InputError(f"view {rec.view_dir}: rgb_{r}.png or mask_{r}.png is missing or unreadable")
+    cam = camera_from_dict(json.loads((rec.view_dir / f"camera_{r}.json").read_text()))
+    return rgb[..., ::-1].copy(), mask > 127, cam
+
+
+def _random_background(rng: np.random.Generator, size: int) -> np.ndarray:
+    kind = rng.integers(3)
+    base, other = rng.uniform(0, 1, 3), rng.uniform(0, 1, 3)
+    if kind == 0:
+        return np.broadcast_to(base, (size, size, 3)).astype(np.float32)
+    yy, xx = np.mgrid[0:size, 0:size] / size
+    if kind == 1:  # a gradient
+        a = rng.uniform(0, 2 * np.pi)
+        w = np.clip(0.5 + (np.cos(a) * (xx - 0.5) + np.sin(a) * (yy - 0.5)), 0, 1)
+    else:  # smooth noise
+        import cv2
+
+        w = cv2.resize(rng.random((8, 8)).astype(np.float32), (size, size), interpolation=cv2.INTER_CUBIC)
+        w = np.clip(w, 0, 1)
+    return (base * (1 - w[..., None]) + other * w[..., None]).astype(np.float32)
+
+
+def _colour_jitter(rgb: np.ndarray, rng: np.random.Generator, amp: float, hue: float) -> np.ndarray:
+    import cv2
+
+    if amp <= 0 and hue <= 0:
+        return rgb
+    b, c, s = 1 + rng.uniform(-amp, amp, 3)
+    out = rgb * b
+    mean = out.mean()
+    out = (out - mean) * c + mean
+    grey = out.mean(2, keepdims=True)
+    out = np.clip((out - grey) * s + grey, 0, 1).astype(np.float32)
+    if hue > 0:
+        hsv = cv2.cvtColor(out, cv2.COLOR_RGB2HSV)
+        hsv[..., 0] = (hsv[..., 0] + 360 * rng.uniform(-hue, hue)) % 360
+        out = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+    return np.clip(out, 0, 1).astype(np.float32)
+
+
+class SingleImageDataset:
+    """Views of a single-image set as training items (a map-style torch dataset).
+
+    ``item(i, epoch)`` returns ``image`` (3, S, S) float32 in [-1, 1] (masked),
+    ``points`` (N, 3) float32 normalised view coordinates, ``labels`` (N,) float32,
+    and ``frame`` (the :class:`ViewFrame`, for tests and visualisation)."""
+
+    def __init__(self, root: Path, image_size: int, margin: float, sampling: SamplingConfig,
+                 augment: AugmentConfig | None = None, *, scans: list[str] | None = None, seed: int = 0,
+                 preload: bool = True) -> None:
+        sampling.validate()
+        self.views = list_views(root, image_size, scans)
+        self.image_size, self.margin = int(image_size), float(margin)
+        self.sampling, self.augment = sampling, augment or AugmentConfig.none()
+        self.seed, self.epoch = int(seed), 0
+        self._samples: dict[Path, dict] = {}
+        self._images: dict[int, tuple] = {}
+        if preload:
+            for rec in self.views:
+                self.samples(rec.scan_dir)
+
+    def __len__(self) -> int:
+        return len(self.views)
+
+    def scans(self) -> list[str]:
+        return sorted({v.scan_dir.name for v in self.views})
+
+    def samples(self, scan_dir: Path) -> dict:
+        if scan_dir not in self._samples:
+            self._samples[scan_dir] = occupancy_samples(scan_dir, self.sampling)
+        return self._samples[scan_dir]
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __getitem__(self, i: int) -> dict:
+        return self.item(i, self.epoch)
+
+    def _base(self, i: int):
+        if i not in self._images:
+            rgb, mask, cam = _read_view(self.views[i])
+            self._images[i] = (rgb, mask, cam)
+        return self._images[i]
+
+    def item(self, i: int, epoch: int = 0) -> dict:
+        import cv2
+        import torch
+
+        rng = np.random.default_rng([self.seed, epoch, i])
+        aug = self.augment
+        rgb8, mask, cam = self._base(i)
+        rgb = rgb8.astype(np.float32) / 255.0
+        frame = ViewFrame.from_camera(cam)
+        x0, y0, side = subject_box(mask, self.margin)
+        zoom = rng.uniform(*aug.scale_range)
+        side_z = side / zoom
+        x0 += (side - side_z) / 2 + rng.uniform(-1, 1) * aug.shift_fraction * side_z
+        y0 += (side - side_z) / 2 + rng.uniform(-1, 1) * aug.shift_fraction * side_z
+        S = self.image_size
+        rgb = crop_square(rgb, x0, y0, side_z, S)
+        m = crop_square(mask.astype(np.float32), x0, y0, side_z, S) > 0.5
+        frame = frame.crop(x0, y0, side_z, S)
+        if aug.mask_jitter_px > 0:
+            r = int(rng.integers(-aug.mask_jitter_px, aug.mask_jitter_px + 1))
+            if r:
+                k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(r) + 1, 2 * abs(r) + 1))
+                m_in = (cv2.dilate if r > 0 else cv2.erode)(m.astype(np.uint8), k) > 0
+            else:
+                m_in = m
+        else:
+            m_in = m
+        if rng.random() < aug.background_probability:
+            bg = _random_background(rng, S)
+            a = cv2.GaussianBlur(m.astype(np.float32), (0, 0), 0.7)[..., None]
+            rgb = rgb * a + bg * (1 - a)
+        rgb = _colour_jitter(rgb, rng, aug.jitter, aug.hue)
+        if rng.random() < aug.blur_probability and aug.blur_sigma_px > 0:
+            rgb = cv2.GaussianBlur(rgb, (0, 0), rng.uniform(0.3, aug.blur_sigma_px))
+        if aug.flip and rng.random() < 0.5:
+            rgb, m_in, m = rgb[:, ::-1], m_in[:, ::-1], m[:, ::-1]
+            frame = frame.flipped()
+        image = (np.clip(rgb, 0, 1) * 2 - 1) * m_in[..., None]
+        points, labels = self._points(self.views[i].scan_dir, frame, rng)
+        return {
+            "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1), dtype=np.float32)),
+            "points": torch.from_numpy(points.astype(np.float32)),
+            "labels": torch.from_numpy(labels.astype(np.float32)),
+            "frame": frame,
+        }
+
+    def _points(self, scan_dir: Path, frame: ViewFrame, rng: np.random.Generator):
+        cfg = self.sampling
+        smp = self.samples(scan_dir)
+        n = cfg.points_per_view
+        n_uni = int(round(n * cfg.uniform_fraction))
+        # candidates: twice what is needed, so that balancing can choose
+        S, K = smp["surface"].shape[:2]
+        pick = rng.integers(0, K, 2 * (n - n_uni))
+        which = rng.integers(0, S, len(pick))
+        surf = frame.world_to_normalized(smp["surface"][which, pick])
+        surf_in = smp["surface_inside"][which, pick]
+        uni = frame.world_to_normalized(smp["uniform"])
+        keep = (np.abs(uni) <= 1).all(1)
+        uni, uni_in = uni[keep], smp["uniform_inside"][keep]
+        u = rng.choice(len(uni), size=min(len(uni), 2 * n_uni), replace=False) if len(uni) else np.empty(0, int)
+        pts = np.concatenate([surf, uni[u]])
+        lab = np.concatenate([surf_in, uni_in[u]])
+        ok = (np.abs(pts) <= 1).all(1)
+        pts, lab = pts[ok], lab[ok]
+        if cfg.balance:
+            inside, outside = np.flatnonzero(lab), np.flatnonzero(~lab)
+            half = n // 2
+            ii = rng.choice(inside, half, replace=len(inside) < half) if len(inside) else np.empty(0, int)
+            oo = rng.choice(outside, n - len(ii), replace=len(outside) < n - len(ii))
+            idx = np.concatenate([ii, oo])
+        else:
+            idx = rng.choice(len(pts), n, replace=len(pts) < n)
+        return pts[idx], lab[idx]
+
+
+def describe_sampling(cfg: SamplingConfig) -> dict:
+    return asdict(cfg)

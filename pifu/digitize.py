@@ -1,0 +1,206 @@
+"""Single-image inference: image (+ mask, + camera) → :class:`recon.field.Field` → mesh.
+
+Frames. The field lives in the camera frame of the input image (x right, y down,
+z forward, metres), on a grid aligned with the image's pixels. The mesh is then
+taken to a world frame:
+
+* with a camera (``recon.camera`` JSON, e.g. the ``camera_<R>.json`` that
+  ``recon synth single-image`` writes beside each render): that camera's world frame,
+  so the mesh can be compared with the GT scan as it is. The subject's centre plane
+  is taken at camera depth ``width / scale`` (where
+  :meth:`~recon.camera.OrthographicCamera.turntable` puts its look-at point) unless
+  ``subject_depth_m`` says otherwise;
+* without one: the image's own orthographic camera frame: origin at the image centre
+  on the subject's centre plane, x right, y down (image axes), z away from the
+  viewer, metres at a scale that makes the subject's mask box ``subject_size_m`` tall
+  or wide (its larger side; default 1.7 m).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from recon.camera import OrthographicCamera
+from recon.errors import InputError
+from recon.field import Bounds, Field, FieldKind
+
+from .config import PifuConfig
+from .frame import ViewFrame
+from .image import LoadedImage, crop_square, load_subject, subject_box, to_network_input
+from .model import PixelAlignedIF
+
+__all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "image_camera", "DEFAULT_SUBJECT_SIZE_M"]
+
+#: The assumed larger side of the subject's box (m) when no camera is given.
+DEFAULT_SUBJECT_SIZE_M = 1.7
+
+
+class PifuField(Field):
+    """Occupancy from a PIFu model for one encoded image, over the view cube in the
+    image's camera frame (metres). Points outside the cube are outside."""
+
+    def __init__(self, model: PixelAlignedIF, maps: list[torch.Tensor], frame: ViewFrame) -> None:
+        lo, hi = frame.camera_bounds()
+        super().__init__(Bounds(tuple(lo), tuple(hi)), FieldKind.OCCUPANCY)
+        self.model, self.maps, self.frame = model, maps, frame
+        self.device = maps[0].device
+        h = frame.size / 2
+        # camera metres → normalised coordinates as one affine map on the device
+        a = np.array([frame.scale / h * (-1 if frame.mirror else 1), frame.scale / h, frame.scale / h])
+        b = np.array([frame.cx / h - 1, frame.cy / h - 1, -frame.z_center * frame.scale / h])
+        if frame.mirror:
+            b[0] = -b[0]
+        self._a = torch.tensor(a, dtype=torch.float32, device=self.device)
+        self._b = torch.tensor(b, dtype=torch.float32, device=self.device)
+
+    def forward(self, points: torch.Tensor) -> torch.Tensor:
+        n = points.to(self.device, torch.float32) * self._a + self._b
+        occ = self.model.query(self.maps, n[None])[0].float()
+        return torch.where((n.abs() <= 1).all(1), occ, torch.zeros_like(occ))
+
+
+@dataclass
+class PreparedImage:
+    """What the network sees and how it relates to the input: ``image`` (3, S, S) in
+    [-1, 1], ``frame`` (the cropped view frame), ``full_frame`` (the whole loaded image),
+    ``camera`` (the world camera, or None for the image's own frame) and the loaded input."""
+
+    image: torch.Tensor
+    frame: ViewFrame
+    full_frame: ViewFrame
+    camera: object | None
+    loaded: LoadedImage
+
+
+def image_camera(loaded: LoadedImage, subject_size_m: float, margin: float) -> OrthographicCamera:
+    """The image's own orthographic camera (see the module doc)."""
+    if not subject_size_m > 0:
+        raise InputError(f"subject_size_m: expected a positive size in metres, got {subject_size_m}")
+    h, w = loaded.mask.shape
+    _, _, side = subject_box(loaded.mask, 1.0)
+    return OrthographicCamera(np.eye(3), np.zeros(3), side / subject_size_m, w / 2, h / 2, w, h)
+
+
+def prepare_image(loaded: LoadedImage, cfg: PifuConfig, camera=None, *, subject_depth_m: float | None = None,
+                  subject_size_m: float = DEFAULT_SUBJECT_SIZE_M) -> PreparedImage:
+    """Crop and scale the subject as in training (:func:`pifu.image.subject_box`)."""
+    h, w = loaded.mask.shape
+    if camera is None:
+        cam = image_camera(loaded, subject_size_m, cfg.margin)
+        full = ViewFrame.from_camera(cam, z_center=0.0)
+    else:
+        ow, oh = loaded.original_size
+        if (camera.width, camera.height) != (ow, oh):
+            raise InputError(f"camera: made for a {camera.width}x{camera.height} image, but the image is {ow}x{oh}")
+        if (w, h) != (ow, oh):  # the image was downscaled on loading: the camera follows
+            camera = _scaled_camera(camera, w / ow)
+        if cfg.projection == "orthographic" and not isinstance(camera, OrthographicCamera):
+            raise InputError(
+                f"camera: the model expects an orthographic camera (config projection={cfg.projection!r}), "
+                f"got {type(camera).__name__}; weak perspective needs a model trained for it"
+            )
+        full = ViewFrame.from_camera(camera, z_center=subject_depth_m)
+    x0, y0, side = subject_box(loaded.mask, cfg.margin)
+    S = cfg.image_size
+    rgb = crop_square(loaded.rgb, x0, y0, side, S)
+    mask = crop_square(loaded.mask.astype(np.float32), x0, y0, side, S) > 0.5
+    return PreparedImage(to_network_input(rgb, mask), full.crop(x0, y0, side, S), full, camera, loaded)
+
+
+def _scaled_camera(camera, f: float):
+    from dataclasses import replace
+
+    if isinstance(camera, OrthographicCamera):
+        return replace(camera, scale=camera.scale * f, cx=camera.cx * f, cy=camera.cy * f,
+                       width=round(camera.width * f), height=round(camera.height * f))
+    K = np.array(camera.K, np.float64)
+    K[:2] *= f
+    return replace(camera, K=K, width=round(camera.width * f), height=round(camera.height * f))
+
+
+@dataclass
+class Reconstructor:
+    """A loaded PIFu model, ready to digitize images (``load(checkpoint)``)."""
+
+    model: PixelAlignedIF
+    info: dict = field(default_factory=dict)
+
+    @property
+    def config(self) -> PifuConfig:
+        return self.model.cfg
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.model.parameters()).device
+
+    @torch.no_grad()
+    def field(self, prepared: PreparedImage) -> PifuField:
+        img = prepared.image[None].to(self.device)
+        if self.device.type == "cpu" and self.config.encoder.channels >= 64:  # as in training (pifu.train)
+            img = img.contiguous(memory_format=torch.channels_last)
+        maps = self.model.encode(img)
+        return PifuField(self.model, maps, prepared.frame)
+
+    def digitize(self, image: str | Path, mask: str | Path | None = None, camera=None, *,
+                 extract=None, post=None, colors: bool = True, subject_depth_m: float | None = None,
+                 subject_size_m: float = DEFAULT_SUBJECT_SIZE_M):
+        """Image file → (mesh in the world frame, record). ``extract``: an
+        :class:`recon.extract.ExtractConfig` (default: adaptive, 256); ``post``: a
+        :class:`recon.post.PostConfig` (default: keep the largest component)."""
+        from recon.extract import ExtractConfig, Extractor
+        from recon.post import PostConfig, postprocess
+
+        t0 = time.perf_counter()
+        loaded = load_subject(image, mask)
+        prepared = prepare_image(loaded, self.config, camera, subject_depth_m=subject_depth_m,
+                                 subject_size_m=subject_size_m)
+        t_prep = time.perf_counter()
+        fld = self.field(prepared)
+        t_enc = time.perf_counter()
+        result = Extractor(extract or ExtractConfig(resolution=256)).extract(fld)
+        t_ext = time.perf_counter()
+        mesh = result.mesh
+        mesh.vertices = prepared.frame.camera_to_world(mesh.vertices)
+        mesh, report = postprocess(mesh, post or PostConfig(keep_largest=True))
+        if colors and len(mesh.vertices):
+            mesh.visual.vertex_colors = _image_colours(prepared, mesh.vertices)
+        t_end = time.perf_counter()
+        record = {
+            "image": str(image),
+            "mask_source": loaded.mask_source,
+            "notes": loaded.notes + report.notes,
+            "frame": "camera world frame" if camera is not None else "image orthographic camera frame (x right, y down, z away; m)",
+            "view_frame": prepared.frame.to_dict(),
+            "extraction": result.stats.to_dict(),
+            "seconds": {"prepare": t_prep - t0, "encode": t_enc - t_prep, "extract": t_ext - t_enc,
+                        "post": t_end - t_ext, "total": t_end - t0},
+            "vertices": len(mesh.vertices),
+            "faces": len(mesh.faces),
+            "watertight": bool(mesh.is_watertight) if len(mesh.faces) else False,
+        }
+        return mesh, record
+
+
+def _image_colours(prepared: PreparedImage, vertices: np.ndarray) -> np.ndarray:
+    """RGBA uint8 per vertex: the input image's colour where the vertex projects (a
+    front projection, so the back takes the colour of the front)."""
+    import cv2
+
+    uv = prepared.full_frame.pixels(vertices).astype(np.float32)
+    rgb = prepared.loaded.rgb
+    col = cv2.remap(rgb, uv[:, 0] - 0.5, uv[:, 1] - 0.5, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    col = col.reshape(-1, 3)
+    return np.concatenate([(np.clip(col, 0, 1) * 255 + 0.5).astype(np.uint8), np.full((len(col), 1), 255, np.uint8)], 1)
+
+
+def load(checkpoint: str | Path, device: str | torch.device = "cpu") -> Reconstructor:
+    """A :class:`Reconstructor` from a ``model.safetensors`` file (see :mod:`pifu.checkpoint`)."""
+    from .checkpoint import load_model
+
+    model, info = load_model(Path(checkpoint), device)
+    return Reconstructor(model, info)

@@ -1,0 +1,322 @@
+"""Training a pixel-aligned implicit function on a synthetic single-image set.
+
+One process: ``recon train pifu DATA -o RUN``. Several (GPUs or nodes): the same
+command under ``torchrun`` (DDP; gloo on CPU, NCCL on CUDA), e.g.
+``torchrun --nproc_per_node 2 -m pifu.train DATA -o RUN``. Rank 0 writes:
+
+* ``RUN/checkpoint.pt``: model, optimizer, schedule and step, for ``--resume``
+  (plain tensors and JSON strings, loaded with ``torch.load(weights_only=True)``);
+* ``RUN/model.safetensors``: the weights with the model config as JSON metadata,
+  what ``recon digitize --checkpoint`` reads;
+* ``RUN/metrics.jsonl``: one JSON line per logged step and per validation;
+* ``RUN/train_config.json``: this run's settings.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from recon.errors import InputError
+
+from .checkpoint import load_training_state, save_model, save_training_state
+from .config import config_to_dict, named_config
+from .data import SingleImageDataset
+from .train_config import TrainConfig
+from .model import build_model, count_parameters
+
+__all__ = ["TrainConfig", "train", "occupancy_loss", "binary_scores", "main"]
+
+
+def occupancy_loss(logits: list[torch.Tensor], labels: torch.Tensor, kind: str) -> torch.Tensor:
+    """Mean over stacks (intermediate supervision). ``bce-balanced``: PIFuHD's BCE with
+    inside points weighted by the batch's outside fraction and outside points by its
+    inside fraction; ``mse``: PIFu's squared error of the probabilities."""
+    total = 0.0
+    for lg in logits:
+        lg = lg.float()
+        if kind == "mse":
+            total = total + F.mse_loss(torch.sigmoid(lg), labels)
+        else:
+            outside = 1.0 - labels.mean()
+            w = labels * outside + (1 - labels) * (1 - outside)
+            total = total + 2 * F.binary_cross_entropy_with_logits(lg, labels, weight=w)
+    return total / len(logits)
+
+
+def binary_scores(pred_inside: torch.Tensor, inside: torch.Tensor) -> dict[str, float]:
+    """IoU, precision and recall of predicted vs true inside labels (bool tensors)."""
+    tp = (pred_inside & inside).sum().item()
+    fp = (pred_inside & ~inside).sum().item()
+    fn = (~pred_inside & inside).sum().item()
+    return {
+        "iou": tp / max(tp + fp + fn, 1),
+        "precision": tp / max(tp + fp, 1),
+        "recall": tp / max(tp + fn, 1),
+    }
+
+
+def _collate(items: list[dict]) -> dict:
+    return {
+        "image": torch.stack([it["image"] for it in items]),
+        "points": torch.stack([it["points"] for it in items]),
+        "labels": torch.stack([it["labels"] for it in items]),
+    }
+
+
+class _Items(torch.utils.data.Dataset):
+    """(index, epoch) pairs → items, so that workers draw the same data as the main process."""
+
+    def __init__(self, ds: SingleImageDataset, order: list[tuple[int, int]]):
+        self.ds, self.order = ds, order
+
+    def __len__(self):
+        return len(self.order)
+
+    def __getitem__(self, k):
+        i, epoch = self.order[k]
+        it = self.ds.item(i, epoch)
+        it.pop("frame")
+        return it
+
+
+def _schedule(cfg: TrainConfig, step: int) -> float:
+    return cfg.lr * 0.1 ** sum(step >= f * cfg.steps for f in cfg.lr_decay_at)
+
+
+def _dist_setup(device_kind: str):
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, None
+    import torch.distributed as dist
+
+    backend = "nccl" if device_kind == "cuda" else "gloo"
+    dist.init_process_group(backend=backend)
+    return dist.get_rank(), dist.get_world_size(), dist
+
+
+@torch.no_grad()
+def validate(model, items: list[dict], device, batch_size: int = 4) -> dict[str, float]:
+    """Scores of the last stack on fixed validation items (points thresholded at 0.5)."""
+    model.eval()
+    preds, labs = [], []
+    for s in range(0, len(items), batch_size):
+        b = _collate(items[s : s + batch_size])
+        net = model.module if hasattr(model, "module") else model
+        occ = net.query(net.encode(b["image"].to(device)), b["points"].to(device))
+        preds.append(occ.float().cpu() > 0.5)
+        labs.append(b["labels"] > 0.5)
+    model.train()
+    return binary_scores(torch.cat(preds), torch.cat(labs))
+
+
+def _split(ds_root: Path, image_size: int, val_scans: int) -> tuple[list[str], list[str]]:
+    from .data import list_views
+
+    names = sorted({v.scan_dir.name for v in list_views(ds_root, image_size)})
+    if val_scans >= len(names):
+        raise InputError(f"val_scans: {val_scans} leaves no training scan of the {len(names)} in {ds_root}")
+    if val_scans == 0:  # validate on the training scans themselves (unaugmented): an overfitting check
+        return names, names
+    return names[: len(names) - val_scans], names[len(names) - val_scans :]
+
+
+def train(cfg: TrainConfig, model_config=None) -> dict:
+    """Run (or resume) training; returns the last validation scores. ``model_config``
+    (a :class:`PifuConfig`) overrides ``cfg.config`` / ``cfg.model_config``."""
+    cfg.validate()
+    device_kind = "cuda" if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()) else "cpu"
+    if device_kind == "cuda" and not torch.cuda.is_available():
+        raise InputError("device: cuda requested but torch sees no CUDA device")
+    rank, world, dist = _dist_setup(device_kind)
+    if device_kind == "cuda":
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        torch.cuda.set_device(local)
+        device = torch.device("cuda", local)
+    else:
+        device = torch.device("cpu")
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    out = Path(cfg.output)
+    ckpt_path = out / "checkpoint.pt"
+    if rank == 0:
+        if out.exists() and any(out.iterdir()) and not (cfg.resume or cfg.force):
+            raise InputError(f"output {out}: holds files already; pass --resume to continue it or --force to start over")
+        if cfg.resume and not ckpt_path.is_file():
+            raise InputError(f"--resume: {ckpt_path} does not exist")
+        out.mkdir(parents=True, exist_ok=True)
+    model_cfg = model_config if model_config is not None else _model_config(cfg)
+    model_cfg.validate()
+    torch.manual_seed(cfg.seed)
+    use_cl = cfg.channels_last == "on" or (
+        cfg.channels_last == "auto" and device_kind == "cpu" and model_cfg.encoder.channels >= 64
+    )
+    memory_format = torch.channels_last if use_cl else torch.contiguous_format
+    model = build_model(model_cfg).to(device, memory_format=memory_format)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    use_amp = cfg.amp and device_kind == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    step = 0
+    if cfg.resume:
+        state = load_training_state(ckpt_path, model_cfg)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        step = int(state["step"])
+    if dist is not None:
+        model = torch.nn.parallel.DistributedDataParallel(model)
+
+    train_scans, val_scans = _split(cfg.data, model_cfg.image_size, cfg.val_scans)
+    ds = SingleImageDataset(cfg.data, model_cfg.image_size, model_cfg.margin, cfg.sampling, cfg.augment,
+                            scans=train_scans, seed=cfg.seed)
+    val_ds = SingleImageDataset(cfg.data, model_cfg.image_size, model_cfg.margin, cfg.sampling, None,
+                                scans=val_scans, seed=cfg.seed + 1)
+    val_items = [val_ds.item(i, 0) for i in range(len(val_ds))]
+
+    # The data order: per epoch a permutation (seed, epoch), split across ranks.
+    per_step = cfg.batch_size * world
+    steps_per_epoch = max(1, len(ds) // per_step)
+
+    def order_from(step0: int) -> list[tuple[int, int]]:
+        out_order = []
+        for s in range(step0, cfg.steps):
+            epoch, k = divmod(s, steps_per_epoch)
+            perm = np.random.default_rng([cfg.seed, epoch]).permutation(len(ds))
+            chunk = perm[k * per_step : (k + 1) * per_step]
+            out_order += [(int(i), epoch) for i in chunk[rank * cfg.batch_size : (rank + 1) * cfg.batch_size]]
+        return out_order
+
+    loader = torch.utils.data.DataLoader(
+        _Items(ds, order_from(step)), batch_size=cfg.batch_size, shuffle=False, num_workers=cfg.workers,
+        collate_fn=_collate, persistent_workers=False,
+    )
+    log = open(out / "metrics.jsonl", "a", encoding="utf-8") if rank == 0 else None
+    if rank == 0:
+        (out / "train_config.json").write_text(json.dumps(_jsonable(asdict(cfg)), indent=2))
+        _log(log, {"event": "start", "step": step, "parameters": count_parameters(model), "world_size": world,
+                   "device": str(device), "train_views": len(ds), "val_views": len(val_items),
+                   "train_scans": len(train_scans), "val_scans": val_scans})
+    bar = None
+    if rank == 0 and cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, initial=step, desc="training", unit="step", dynamic_ncols=True)
+    scores: dict = {}
+    t0, running = time.perf_counter(), []
+    model.train()
+    stop_at = cfg.steps if cfg.stop_after is None else min(cfg.steps, step + cfg.stop_after)
+    for batch in loader:
+        if step >= stop_at:
+            break
+        for g in opt.param_groups:
+            g["lr"] = _schedule(cfg, step)
+        img, pts, lab = (batch[k].to(device, non_blocking=True) for k in ("image", "points", "labels"))
+        img = img.contiguous(memory_format=memory_format)
+        with torch.autocast(device_type=device_kind, dtype=torch.float16, enabled=use_amp):
+            logits = model(img, pts)
+        loss = occupancy_loss(logits, lab, cfg.loss)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"training diverged at step {step}: loss {loss.item()}")
+        opt.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        scaler.step(opt)
+        scaler.update()
+        step += 1
+        running.append(loss.item())
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{np.mean(running[-20:]):.4f}")
+        if rank == 0 and step % cfg.log_every == 0:
+            _log(log, {"event": "train", "step": step, "loss": float(np.mean(running)), "lr": _schedule(cfg, step - 1),
+                       "seconds": time.perf_counter() - t0})
+            running = []
+        last = step == stop_at
+        if step % cfg.val_every == 0 or last:
+            if rank == 0:
+                scores = validate(model, val_items, device)
+                _log(log, {"event": "val", "step": step, **scores, "seconds": time.perf_counter() - t0})
+                if bar is not None:
+                    bar.set_postfix(loss=f"{np.mean(running[-20:] or [0]):.4f}", val_iou=f"{scores['iou']:.3f}")
+        if rank == 0 and (step % cfg.checkpoint_every == 0 or last):
+            net = model.module if hasattr(model, "module") else model
+            save_training_state(ckpt_path, net, opt, step, model_cfg, asdict(cfg))
+            save_model(out / "model.safetensors", net, model_cfg,
+                       {"step": step, "val": scores, "train_command": " ".join(sys.argv)})
+    if bar is not None:
+        bar.close()
+    in_sync = _params_in_sync(model, dist) if dist is not None else True
+    if log is not None:
+        _log(log, {"event": "end", "step": step, "seconds": time.perf_counter() - t0, "world_size": world,
+                   "params_in_sync": in_sync, **scores})
+        log.close()
+    if dist is not None:
+        dist.barrier()
+        dist.destroy_process_group()
+    return scores
+
+
+def _model_config(cfg: TrainConfig):
+    if cfg.model_config is None:
+        return named_config(cfg.config)
+    from .config import config_from_dict
+
+    path = Path(cfg.model_config)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise InputError(f"model_config {path}: not a readable JSON file ({e})") from None
+    return config_from_dict(data, where=f"model_config {path}")
+
+
+def _params_in_sync(model, dist) -> bool:
+    """Whether every rank holds the same weights (DDP's promise), by comparing sums."""
+    flat = torch.cat([p.detach().double().flatten() for p in model.parameters()])
+    probe = torch.stack([flat.sum(), (flat * torch.arange(len(flat), dtype=torch.float64)).sum() / len(flat)])
+    lo, hi = probe.clone(), probe.clone()
+    dist.all_reduce(lo, op=dist.ReduceOp.MIN)
+    dist.all_reduce(hi, op=dist.ReduceOp.MAX)
+    return bool(torch.equal(lo, hi))
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def _log(fh, record: dict) -> None:
+    fh.write(json.dumps(_jsonable(record)) + "\n")
+    fh.flush()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m pifu.train`` (what ``torchrun`` launches): the same flags as ``recon train pifu``."""
+    import argparse
+
+    from recon.cliargs import add_dataclass_arguments, dataclass_from_args
+
+    parser = argparse.ArgumentParser(prog="pifu.train", description=TrainConfig.__doc__)
+    add_dataclass_arguments(parser, TrainConfig)
+    args = parser.parse_args(argv)
+    cfg = dataclass_from_args(TrainConfig, args)
+    try:
+        train(cfg)
+    except InputError as e:
+        print(f"pifu.train: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,73 @@
+"""The training command's settings (light: no torch import, so the CLI can build its flags)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal, Optional
+
+from recon.errors import InputError
+
+from .data import AugmentConfig, SamplingConfig
+
+__all__ = ["TrainConfig"]
+
+
+@dataclass
+class TrainConfig:
+    """Train a PIFu model on a synthetic single-image set."""
+
+    data: Path = field(default=Path("out/single_image"), metadata={"help": "single-image set (recon synth single-image)", "positional": True, "metavar": "DATA"})
+    output: Path = field(default=Path("out/pifu_run"), metadata={"help": "run folder (created; refused if it holds a run, unless --resume or --force)", "aliases": ("-o",)})
+    config: Literal["small", "paper"] = field(default="small", metadata={"help": "named model config"})
+    model_config: Optional[Path] = field(
+        default=None, metadata={"help": "a model config JSON file (as pifu.config_to_dict writes it) instead of --config"}
+    )
+    steps: int = field(default=2000, metadata={"help": "optimizer steps"})
+    batch_size: int = field(default=4, metadata={"help": "images per step (per process under DDP)"})
+    lr: float = field(default=1e-3, metadata={"help": "Adam learning rate"})
+    lr_decay_at: tuple[float, ...] = field(default=(0.7, 0.9), metadata={"help": "fractions of the run where the rate drops x0.1"})
+    loss: Literal["bce-balanced", "mse"] = field(default="bce-balanced", metadata={"help": "PIFuHD's balanced BCE or PIFu's MSE"})
+    val_scans: int = field(default=2, metadata={"help": "scans of DATA held out for validation (0: validate on the training scans)"})
+    val_every: int = field(default=250, metadata={"help": "validate every N steps"})
+    checkpoint_every: int = field(default=250, metadata={"help": "write checkpoint.pt every N steps"})
+    log_every: int = field(default=10, metadata={"help": "log the loss every N steps"})
+    seed: int = field(default=0, metadata={"help": "seed of initialisation and data order"})
+    workers: int = field(default=0, metadata={"help": "data-loading worker processes (0: in the training process)"})
+    device: Literal["auto", "cpu", "cuda"] = field(default="auto", metadata={"help": "where to train"})
+    amp: bool = field(default=True, metadata={"help": "mixed precision (CUDA only)", "flag": "--amp"})
+    channels_last: Literal["auto", "on", "off"] = field(
+        default="auto",
+        metadata={"help": "channels-last convolutions (auto: on CPU for encoders of >= 64 channels, where oneDNN "
+                          "measured 1.5x faster; tiny encoders run faster without)"},
+    )
+    threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
+    stop_after: Optional[int] = field(
+        default=None,
+        metadata={"help": "end this invocation after N steps (checkpointed; continue with --resume), e.g. for job time limits"},
+    )
+    resume: bool = field(default=False, metadata={"help": "continue the run in --output from its checkpoint.pt"})
+    force: bool = field(default=False, metadata={"help": "start over in an existing run folder"})
+    progress: bool = field(default=True, metadata={"help": "show a progress bar"})
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    def validate(self) -> None:
+        if self.steps < 1 or self.batch_size < 1:
+            raise InputError(f"steps and batch_size: expected positive integers, got {self.steps}, {self.batch_size}")
+        if not self.lr > 0:
+            raise InputError(f"lr: expected a positive learning rate, got {self.lr}")
+        if any(not 0 < f < 1 for f in self.lr_decay_at):
+            raise InputError(f"lr_decay_at: expected fractions in (0, 1), got {list(self.lr_decay_at)}")
+        if self.val_scans < 0:
+            raise InputError(f"val_scans: expected a count >= 0, got {self.val_scans}")
+        for name in ("val_every", "checkpoint_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise InputError(f"{name}: expected a positive step count, got {getattr(self, name)}")
+        self.sampling.validate()
+
+    def main(self) -> int:
+        from .train import train
+
+        train(self)
+        return 0

@@ -1,0 +1,140 @@
+"""Digitizing: input handling (RGB+mask, RGBA, plain RGB via GrabCut, grayscale, 16-bit,
+too large, bad files), frames, and the shipped checkpoint on the shipped example."""
+
+import json
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from pifu.checkpoint import save_model
+from pifu.digitize import Reconstructor, prepare_image
+from pifu.image import grabcut_mask, load_subject
+from pifu.model import build_model
+from recon.camera import load_camera
+from recon.errors import InputError
+
+EXAMPLE = Path(__file__).parents[2] / "examples" / "digitize"
+
+
+def _person_image(h=120, w=90, channels=3, dtype=np.uint8):
+    """A bright capsule-ish figure on a dark, textured background; its true mask."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    mask = ((xx - w / 2) ** 2 / (0.18 * w) ** 2 + (yy - h / 2) ** 2 / (0.4 * h) ** 2) < 1
+    rng = np.random.default_rng(0)
+    img = np.where(mask[..., None], [0.85, 0.6, 0.5], [0.1, 0.2, 0.15]) + rng.normal(0, 0.02, (h, w, 3))
+    img = np.clip(img, 0, 1)
+    full = 255 if dtype == np.uint8 else 65535
+    out = (img * full + 0.5).astype(dtype)
+    if channels == 1:
+        out = out.mean(2).astype(dtype)
+    return out, mask
+
+
+def _write(path, arr):
+    if arr.ndim == 3 and arr.shape[2] >= 3:
+        arr = np.concatenate([arr[..., 2::-1], arr[..., 3:]], 2)  # RGB(A) -> BGR(A)
+    assert cv2.imwrite(str(path), arr)
+    return path
+
+
+@pytest.fixture()
+def tiny_model_file(tmp_path, tiny_config):
+    cfg = tiny_config()
+    return save_model(tmp_path / "tiny.safetensors", build_model(cfg), cfg, {"step": 0})
+
+
+def test_mask_sources(tmp_path):
+    img, mask = _person_image()
+    _write(tmp_path / "rgb.png", img)
+    _write(tmp_path / "mask.png", mask.astype(np.uint8) * 255)
+    a = load_subject(tmp_path / "rgb.png", tmp_path / "mask.png")
+    assert a.mask_source == "file" and (a.mask == mask).all()
+    rgba = np.concatenate([img, mask[..., None].astype(np.uint8) * 255], 2)
+    b = load_subject(_write(tmp_path / "rgba.png", rgba))
+    assert b.mask_source == "alpha" and (b.mask == mask).all()
+    np.testing.assert_allclose(b.rgb, a.rgb)
+    c = load_subject(tmp_path / "rgb.png")  # no mask: GrabCut
+    assert c.mask_source == "grabcut" and any("GrabCut" in n for n in c.notes)
+    iou = (c.mask & mask).sum() / (c.mask | mask).sum()
+    assert iou > 0.8
+
+
+def test_grayscale_and_16_bit_images(tmp_path):
+    img16, mask = _person_image(dtype=np.uint16)
+    x = load_subject(_write(tmp_path / "deep.png", img16), _write(tmp_path / "m.png", mask.astype(np.uint8) * 255))
+    img8, _ = _person_image()
+    y = load_subject(_write(tmp_path / "rgb.png", img8), tmp_path / "m.png")
+    np.testing.assert_allclose(x.rgb, y.rgb, atol=1 / 255)  # 16-bit scaled to [0, 1] like 8-bit
+    g = load_subject(_write(tmp_path / "grey.png", _person_image(channels=1)[0]), tmp_path / "m.png")
+    assert g.rgb.shape == (120, 90, 3) and np.allclose(g.rgb[..., 0], g.rgb[..., 2])
+
+
+def test_bad_images_and_masks_are_named(tmp_path):
+    img, mask = _person_image()
+    _write(tmp_path / "rgb.png", img)
+    (tmp_path / "broken.png").write_bytes(b"\x89PNG not really")
+    with pytest.raises(InputError, match=r"broken.png: not a readable image"):
+        load_subject(tmp_path / "broken.png")
+    with pytest.raises(InputError, match="no such file"):
+        load_subject(tmp_path / "missing.png")
+    _write(tmp_path / "small_mask.png", np.full((60, 45), 255, np.uint8))
+    with pytest.raises(InputError, match=r"expected the image's size 90x120, got 45x60"):
+        load_subject(tmp_path / "rgb.png", tmp_path / "small_mask.png")
+    _write(tmp_path / "empty_mask.png", np.zeros((120, 90), np.uint8))
+    with pytest.raises(InputError, match="no person found"):
+        load_subject(tmp_path / "rgb.png", tmp_path / "empty_mask.png")
+
+
+def test_too_large_image_is_downscaled_with_a_note(tmp_path):
+    img, mask = _person_image(h=400, w=300)
+    _write(tmp_path / "big.png", img)
+    _write(tmp_path / "big_mask.png", mask.astype(np.uint8) * 255)
+    with pytest.warns(UserWarning, match="downscaled"):
+        s = load_subject(tmp_path / "big.png", tmp_path / "big_mask.png", max_side=200)
+    assert s.rgb.shape[:2] == (200, 150) and s.mask.shape == (200, 150) and s.original_size == (300, 400)
+
+
+def test_frames_with_and_without_camera(tmp_path, tiny_model_file):
+    """Without a camera the mesh is in the image's orthographic frame at the documented
+    scale; with a (downscaled-image) camera it lands in that camera's world frame."""
+    from pifu import load
+
+    rec = load(tiny_model_file)
+    img, mask = _person_image()
+    s = load_subject(_write(tmp_path / "rgb.png", img), _write(tmp_path / "m.png", mask.astype(np.uint8) * 255))
+    p = prepare_image(s, rec.config, subject_size_m=1.7)
+    lo, hi = p.frame.camera_bounds()
+    ys = np.nonzero(mask)[0]
+    tall = (ys.max() + 1 - ys.min()) / p.full_frame.scale
+    assert tall == pytest.approx(1.7)
+    # the cube spans margin x the subject, centred on the mask box, about the plane z = 0
+    assert hi[1] - lo[1] == pytest.approx(rec.config.margin * 1.7)
+    assert (lo[2] + hi[2]) / 2 == pytest.approx(0.0)
+    assert rec.field(p).bounds.lo == pytest.approx(tuple(lo))
+
+
+def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
+    """`recon digitize` with the shipped model on the shipped image: a watertight mesh
+    in the camera's world frame, close to the GT scan."""
+    from eval.metrics import EvalConfig, evaluate_meshes
+    from recon.cli import main
+    from recon.io import read_mesh
+
+    out = tmp_path / "person.ply"
+    rc = main(["digitize", str(EXAMPLE / "rgb.png"), "--mask", str(EXAMPLE / "mask.png"), "--camera",
+               str(EXAMPLE / "camera.json"), "-o", str(out), "--resolution", "128", "--stats", str(tmp_path / "s.json")])
+    assert rc == 0
+    mesh = read_mesh(out)
+    assert mesh.is_watertight and mesh.volume > 0
+    record = json.loads((tmp_path / "s.json").read_text())
+    assert record["mask_source"] == "file"
+    m = evaluate_meshes(mesh, read_mesh(EXAMPLE / "scan.ply"), EvalConfig(normal=False, iou=False, samples=20_000))
+    assert m.chamfer_cm < CHAMFER_BOUND_CM, m.chamfer_cm
+
+
+#: Measured on the shipped example at 128^3 (see docs/PIFU.md) plus a margin for
+#: platform differences in floating point; a broken model or frame is far above it.
+CHAMFER_BOUND_CM = 4.0

@@ -1,0 +1,139 @@
+"""The PIFu model: pixel alignment, frames under crop and flip, configs, parameter counts."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from pifu.config import config_from_dict, config_to_dict, named_config
+from pifu.frame import ViewFrame
+from pifu.image import crop_square
+from pifu.model import build_model, count_parameters, sample_pixel_features
+from recon.camera import OrthographicCamera
+from recon.errors import InputError
+
+
+def _frame(res=96, yaw=30.0):
+    cam = OrthographicCamera.turntable((0.1, 0.9, -0.2), 2.0, yaw, res)
+    return ViewFrame.from_camera(cam)
+
+
+def test_point_projecting_to_a_pixel_samples_exactly_that_pixels_feature():
+    rng = np.random.default_rng(0)
+    frame = _frame()
+    maps = torch.from_numpy(rng.normal(size=(1, 5, frame.size, frame.size)).astype(np.float32))
+    # world points that project to the centres of random pixels, at random depths
+    u, v = rng.integers(0, frame.size, (2, 50))
+    depth = rng.uniform(-0.5, 0.5, 50) + frame.z_center
+    cam_pts = np.stack([(u + 0.5 - frame.cx) / frame.scale, (v + 0.5 - frame.cy) / frame.scale, depth], 1)
+    world = frame.camera_to_world(cam_pts)
+    n = frame.world_to_normalized(world)
+    feat = sample_pixel_features(maps, torch.from_numpy(n[None, :, :2]).float())[0]
+    np.testing.assert_allclose(feat.numpy(), maps[0][:, v, u].numpy(), atol=1e-5)
+    # and the depth feature is the distance from the centre plane in the same units
+    np.testing.assert_allclose(n[:, 2], (depth - frame.z_center) * frame.scale / (frame.size / 2), atol=1e-9)
+
+
+def test_downsampled_maps_align_with_image_pixels():
+    """With a map at 1/4 resolution, a point at the centre of a 4x4 pixel block samples that block's feature."""
+    rng = np.random.default_rng(1)
+    maps = torch.from_numpy(rng.normal(size=(1, 3, 16, 16)).astype(np.float32))
+    j, i = rng.integers(0, 16, (2, 20))
+    u, v = 4 * j + 2.0, 4 * i + 2.0  # continuous image coordinates of block centres (64 px image)
+    xy = np.stack([2 * u / 64 - 1, 2 * v / 64 - 1], 1)
+    feat = sample_pixel_features(maps, torch.from_numpy(xy[None]).float())[0]
+    np.testing.assert_allclose(feat.numpy(), maps[0][:, i, j].numpy(), atol=1e-5)
+
+
+def test_crop_moves_the_camera_with_the_pixels():
+    rng = np.random.default_rng(2)
+    frame = _frame(res=128)
+    img = rng.random((128, 128, 3)).astype(np.float32)
+    x0, y0, side = 20.0, 10.0, 80.0
+    crop = crop_square(img, x0, y0, side, 80)  # no resampling blur: same pixel size
+    cframe = frame.crop(x0, y0, side, 80)
+    world = frame.camera_to_world(np.stack([(rng.integers(30, 90, 30) + 0.5 - frame.cx) / frame.scale,
+                                            (rng.integers(20, 80, 30) + 0.5 - frame.cy) / frame.scale,
+                                            np.full(30, frame.z_center)], 1))
+    a = np.floor(frame.pixels(world)).astype(int)
+    b = np.floor(cframe.pixels(world)).astype(int)
+    np.testing.assert_allclose(crop[b[:, 1], b[:, 0]], img[a[:, 1], a[:, 0]], atol=1e-5)
+
+
+def test_flip_keeps_the_camera_consistent_with_the_image():
+    rng = np.random.default_rng(3)
+    frame = _frame(res=64)
+    img = rng.random((64, 64, 3)).astype(np.float32)
+    flipped_img, flipped = img[:, ::-1], frame.flipped()
+    world = frame.camera_to_world(np.stack([(rng.integers(0, 64, 40) + 0.5 - frame.cx) / frame.scale,
+                                            (rng.integers(0, 64, 40) + 0.5 - frame.cy) / frame.scale,
+                                            rng.uniform(-1, 1, 40) + frame.z_center], 1))
+    a = np.floor(frame.pixels(world)).astype(int)
+    b = np.floor(flipped.pixels(world)).astype(int)
+    np.testing.assert_array_equal(b[:, 0], 63 - a[:, 0])
+    np.testing.assert_allclose(flipped_img[b[:, 1], b[:, 0]], img[a[:, 1], a[:, 0]])
+    # the mirrored world keeps depth and height
+    n0, n1 = frame.world_to_normalized(world), flipped.world_to_normalized(world)
+    np.testing.assert_allclose(n1[:, 1:], n0[:, 1:])
+    np.testing.assert_allclose(n1[:, 0], -n0[:, 0])
+    # and the round trip through normalised coordinates holds in both frames
+    for f in (frame, flipped):
+        np.testing.assert_allclose(f.camera_to_world(f.normalized_to_camera(f.world_to_normalized(world))), world, atol=1e-9)
+
+
+def test_dataset_items_agree_with_their_images_under_every_augmentation(tiny_set):
+    from pifu.data import AugmentConfig, SamplingConfig, SingleImageDataset
+
+    aug = AugmentConfig(background_probability=0.0, mask_jitter_px=0)  # so the input's support is the mask
+    ds = SingleImageDataset(tiny_set, 64, 1.1, SamplingConfig(points_per_view=512), aug, seed=0)
+    mirrored = 0
+    for epoch in range(4):
+        for i in range(len(ds)):
+            it = ds.item(i, epoch)
+            mirrored += it["frame"].mirror
+            import scipy.ndimage as ndi
+
+            # one pixel of slack: a point just inside a limb may land on a border pixel
+            support = ndi.binary_dilation(it["image"].abs().sum(0).numpy() > 0)
+            p, lab = it["points"].numpy(), it["labels"].numpy() > 0.5
+            px = np.clip(((p[:, :2] + 1) * 32).astype(int), 0, 63)
+            # inside points land on the subject in the (cropped, zoomed, maybe mirrored) image
+            assert support[px[lab, 1], px[lab, 0]].mean() > 0.99
+            assert abs(lab.mean() - 0.5) < 0.01  # balanced
+            assert (np.abs(p) <= 1).all()
+    assert 0 < mirrored < 4 * len(ds)  # both branches of the flip were exercised
+
+
+def test_named_configs_and_parameter_counts(tiny_config):
+    paper = build_model(named_config("paper"))
+    assert 15.0e6 < count_parameters(paper) < 16.2e6  # PIFu's ~15.6 M
+    small = named_config("small")
+    assert count_parameters(build_model(small)) < 2e6
+    # intermediate supervision: one prediction per stack
+    cfg = tiny_config()
+    net = build_model(cfg)
+    out = net(torch.zeros(2, 3, 64, 64), torch.zeros(2, 7, 3))
+    assert len(out) == cfg.encoder.stacks and out[0].shape == (2, 7)
+
+
+def test_config_round_trip_and_mismatch():
+    cfg = named_config("small")
+    data = json.loads(json.dumps(config_to_dict(cfg)))
+    assert config_from_dict(data) == cfg
+    bad = dict(data, encoder={**data["encoder"], "attention": True})
+    with pytest.raises(InputError, match="unknown keys \\['attention'\\]"):
+        config_from_dict(bad)
+    with pytest.raises(InputError, match="format"):
+        config_from_dict({**data, "format": "recon-pifu-config/0"})
+    with pytest.raises(InputError, match="multiple of"):
+        dataclasses.replace(cfg, encoder=dataclasses.replace(cfg.encoder, channels=60)).validate()
+
+
+def test_bad_input_shapes_are_named(tiny_config):
+    net = build_model(tiny_config())
+    with pytest.raises(ValueError, match=r"expected shape \(B, 3, 64, 64\)"):
+        net.encode(torch.zeros(1, 3, 32, 32))
+    with pytest.raises(ValueError, match=r"expected shape \(B, N, 3\)"):
+        net.query(net.encode(torch.zeros(1, 3, 64, 64)), torch.zeros(1, 5))

@@ -1,0 +1,143 @@
+"""Training: overfitting one scan, resume, 2-process DDP over gloo, safe checkpoints."""
+
+import json
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pifu.checkpoint import load_model, load_training_state, read_model_info, save_model
+from pifu.config import config_to_dict, named_config
+from pifu.model import build_model
+from pifu.train import binary_scores, occupancy_loss, train
+from pifu.train_config import TrainConfig
+from pifu.data import AugmentConfig, SamplingConfig
+from recon.errors import InputError
+
+
+def _cfg(data, out, **kw):
+    base = dict(
+        data=data, output=out, steps=400, batch_size=4, lr=5e-3, val_scans=0, val_every=400,
+        checkpoint_every=400, log_every=50, progress=False, lr_decay_at=(0.8,), threads=1,
+        sampling=SamplingConfig(points_per_view=1024, sigmas_m=(0.05,), cache_points=20_000),
+        augment=AugmentConfig.none(),
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _log(run: Path) -> list[dict]:
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_small_model_overfits_one_scan(tiny_set, tiny_config, tmp_path):
+    """A few hundred steps on one scan reach IoU >= 0.8 on that scan's sample points."""
+    torch.manual_seed(0)
+    scores = train(_cfg(tiny_set, tmp_path / "run"), model_config=tiny_config())
+    assert scores["iou"] >= 0.8, scores
+    log = _log(tmp_path / "run")
+    assert [r["event"] for r in log][0] == "start" and log[-1]["event"] == "end"
+    losses = [r["loss"] for r in log if r["event"] == "train"]
+    assert losses[-1] < 0.6 * losses[0]
+    # the shipped-format model file loads back into the same function
+    model, info = load_model(tmp_path / "run" / "model.safetensors")
+    assert info["step"] == 400 and model.cfg == tiny_config()
+
+
+def test_resume_continues_the_same_run(tiny_set, tiny_config, tmp_path):
+    cfg = _cfg(tiny_set, tmp_path / "run", steps=6, val_every=3, checkpoint_every=3, log_every=1)
+    train(cfg, model_config=tiny_config())
+    full = load_training_state(tmp_path / "run" / "checkpoint.pt")["model"]
+    # the same run stopped after 3 steps, then resumed
+    part = _cfg(tiny_set, tmp_path / "run2", steps=6, val_every=3, checkpoint_every=3, log_every=1, stop_after=3)
+    train(part, model_config=tiny_config())
+    assert load_training_state(tmp_path / "run2" / "checkpoint.pt")["step"] == 3
+    with pytest.raises(InputError, match="holds files already"):
+        train(_cfg(tiny_set, tmp_path / "run2", steps=6), model_config=tiny_config())
+    part.stop_after, part.resume = None, True
+    train(part, model_config=tiny_config())
+    resumed = load_training_state(tmp_path / "run2" / "checkpoint.pt")
+    assert resumed["step"] == 6
+    for k in full:
+        torch.testing.assert_close(resumed["model"][k], full[k], rtol=1e-5, atol=1e-6)
+
+
+def test_two_process_ddp_with_gloo(tiny_set, tiny_config, tmp_path):
+    cfg_file = tmp_path / "tiny.json"
+    cfg_file.write_text(json.dumps(config_to_dict(tiny_config())))
+    run = tmp_path / "ddp"
+    cmd = [
+        sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+        "-m", "pifu.train", str(tiny_set), "-o", str(run), "--model-config", str(cfg_file),
+        "--steps", "4", "--batch-size", "2", "--val-scans", "0", "--val-every", "4", "--checkpoint-every", "4",
+        "--log-every", "1", "--points-per-view", "256", "--cache-points", "5000", "--threads", "1", "--no-progress",
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=Path(__file__).parents[2])
+    assert res.returncode == 0, res.stderr[-3000:]
+    log = _log(run)
+    start, end = log[0], log[-1]
+    assert start["world_size"] == 2 and end["world_size"] == 2
+    assert end["params_in_sync"] is True  # every rank ended with the same weights
+    assert end["step"] == 4 and (run / "model.safetensors").is_file()
+
+
+def test_loss_balancing_and_scores():
+    labels = torch.tensor([[1.0, 0.0, 0.0, 0.0]])
+    logits = [torch.tensor([[0.0, 0.0, 0.0, 0.0]])]
+    # at p = 0.5 every point costs log 2; the weights (0.75 inside, 0.25 outside) balance the
+    # one inside point against the three outside: mean weight 0.375, times 2
+    assert occupancy_loss(logits, labels, "bce-balanced").item() == pytest.approx(2 * 0.375 * np.log(2), rel=1e-6)
+    assert occupancy_loss(logits, labels, "mse").item() == pytest.approx(0.25)
+    s = binary_scores(torch.tensor([True, True, False, False]), torch.tensor([True, False, True, False]))
+    assert s == {"iou": pytest.approx(1 / 3), "precision": 0.5, "recall": 0.5}
+
+
+# ------------------------------------------------------------------ checkpoints
+
+
+class _RunsCode:
+    def __reduce__(self):
+        return (os.system, ("echo pwned > /dev/null",))
+
+
+def test_checkpoint_crafted_to_run_code_is_refused(tmp_path):
+    evil = tmp_path / "checkpoint.pt"
+    torch.save({"format": "recon-pifu-model/1", "payload": _RunsCode()}, evil)
+    # plain pickle would run it; torch.load(weights_only=True) must not
+    with pytest.raises(InputError, match="refused"):
+        load_training_state(evil)
+    # a pickle handed over as a model file is not a safetensors file either
+    fake = tmp_path / "model.safetensors"
+    fake.write_bytes(pickle.dumps(_RunsCode()))
+    with pytest.raises(InputError, match="not a readable safetensors"):
+        load_model(fake)
+
+
+def test_corrupt_and_mismatched_checkpoints(tmp_path, tiny_config):
+    cfg = tiny_config()
+    path = save_model(tmp_path / "m.safetensors", build_model(cfg), cfg, {"step": 1})
+    assert read_model_info(path)[0] == cfg
+    (tmp_path / "cut.safetensors").write_bytes(path.read_bytes()[:100])
+    with pytest.raises(InputError, match="not a readable safetensors"):
+        load_model(tmp_path / "cut.safetensors")
+    # weights of one config under the config of another
+    from safetensors.torch import load_file, save_file
+
+    other = named_config("small")
+    save_file(load_file(str(path)), str(tmp_path / "mix.safetensors"),
+              metadata={"format": "recon-pifu-model/1", "config": json.dumps(config_to_dict(other)), "info": "{}"})
+    with pytest.raises(InputError, match="do not match the model"):
+        load_model(tmp_path / "mix.safetensors")
+    # a config from another version of the code
+    data = config_to_dict(cfg)
+    data["head"]["dropout"] = 0.1
+    save_file(load_file(str(path)), str(tmp_path / "new.safetensors"),
+              metadata={"format": "recon-pifu-model/1", "config": json.dumps(data), "info": "{}"})
+    with pytest.raises(InputError, match="does not match this version of the code"):
+        load_model(tmp_path / "new.safetensors")
