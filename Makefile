@@ -25,13 +25,20 @@ $(STAMP): setup.cfg pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-# The main job, on data it generates in well under a minute: two synthetic clothed
-# scans, their single-image renders, a short multi-view clip (ZJU-MoCap layout),
-# then the shared stack on a scan (mesh field -> adaptive marching cubes -> Taubin
-# smoothing) and its evaluation against the GT scan. Re-running skips finished items.
+# The main job: digitize the shipped example photo with the shipped PIFu model (trained
+# by `recon train pifu`, docs/PIFU.md) and evaluate the mesh against the example's GT
+# scan; then the data pipeline on data it generates in well under a minute: two
+# synthetic clothed scans, their single-image renders, a short multi-view clip
+# (ZJU-MoCap layout), and the shared stack on a scan (mesh field -> adaptive marching
+# cubes -> Taubin smoothing) with its evaluation. Re-running skips finished items.
 DEMO := out/demo
+EXAMPLE := examples/digitize
 demo: setup
 	mkdir -p $(DEMO)
+	$(BIN)/recon digitize $(EXAMPLE)/rgb.png --mask $(EXAMPLE)/mask.png --camera $(EXAMPLE)/camera.json \
+	  -o $(DEMO)/digitized.ply --stats $(DEMO)/digitize.json --force
+	$(BIN)/recon eval $(DEMO)/digitized.ply $(EXAMPLE)/scan.ply \
+	  --json $(DEMO)/digitize_eval.json --heatmap $(DEMO)/digitize_heatmap.png --force
 	$(BIN)/recon synth scans --count 2 --tiny -o $(DEMO)/scans
 	$(BIN)/recon synth single-image $(DEMO)/scans -o $(DEMO)/single_image --yaw-step-deg 90 --resolutions 512
 	$(BIN)/recon synth video --frames 4 --views 6 --train-views 4 --resolution 256 --tiny -o $(DEMO)/video --force

@@ -86,6 +86,11 @@ class PifuConfig:
         default="orthographic",
         metadata={"help": "how query points project into the image (weak perspective: one scale per image)"},
     )
+    depth_frequencies: int = field(
+        default=0,
+        metadata={"help": "0: the head sees the raw depth (PIFu); K > 0: also sin/cos of it at K octaves, which "
+                          "lets a small head learn sharp depth profiles in far fewer steps"},
+    )
     margin: float = field(
         default=1.1,
         metadata={"help": "crop size = margin x the subject's larger mask side (as the synthetic views are framed)"},
@@ -96,6 +101,8 @@ class PifuConfig:
             raise InputError(
                 f"image_size: expected a multiple of {8 * self.encoder.downsample} >= 32, got {self.image_size}"
             )
+        if not 0 <= self.depth_frequencies <= 16:
+            raise InputError(f"depth_frequencies: expected 0 to 16 octaves, got {self.depth_frequencies}")
         if not self.margin >= 1.0:
             raise InputError(f"margin: expected a factor >= 1 around the subject, got {self.margin}")
         self.encoder.validate()
@@ -103,8 +110,8 @@ class PifuConfig:
 
     @property
     def feature_dim(self) -> int:
-        """Input width of the head: image features plus one depth channel."""
-        return self.encoder.channels + 1
+        """Input width of the head: image features, the depth and its sin/cos encoding."""
+        return self.encoder.channels + 1 + 2 * self.depth_frequencies
 
 
 def _small() -> PifuConfig:
@@ -113,6 +120,7 @@ def _small() -> PifuConfig:
         image_size=256,
         encoder=EncoderConfig(stacks=2, depth=2, channels=64, stem_channels=32, downsample=4, groups=8),
         head=HeadConfig(hidden=(256, 128, 64), skip_layers=(1, 2)),
+        depth_frequencies=6,
     )
 
 

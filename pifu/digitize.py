@@ -189,12 +189,13 @@ class Reconstructor:
 def _image_colours(prepared: PreparedImage, vertices: np.ndarray) -> np.ndarray:
     """RGBA uint8 per vertex: the input image's colour where the vertex projects (a
     front projection, so the back takes the colour of the front)."""
-    import cv2
+    from scipy.ndimage import map_coordinates
 
-    uv = prepared.full_frame.pixels(vertices).astype(np.float32)
+    uv = prepared.full_frame.pixels(vertices)
     rgb = prepared.loaded.rgb
-    col = cv2.remap(rgb, uv[:, 0] - 0.5, uv[:, 1] - 0.5, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    col = col.reshape(-1, 3)
+    # bilinear at pixel-centre coordinates (pixel i's centre is at i + 0.5)
+    coords = np.stack([uv[:, 1] - 0.5, uv[:, 0] - 0.5])
+    col = np.stack([map_coordinates(rgb[..., c], coords, order=1, mode="nearest") for c in range(3)], 1)
     return np.concatenate([(np.clip(col, 0, 1) * 255 + 0.5).astype(np.uint8), np.full((len(col), 1), 255, np.uint8)], 1)
 
 

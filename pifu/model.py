@@ -4,10 +4,13 @@ Query points are given in *normalised view coordinates* (see :mod:`pifu.frame`):
 ``x, y`` in [-1, 1] across the image (``grid_sample``'s convention with
 ``align_corners=False``, so pixel ``i``'s centre is ``2 (i + 0.5) / W - 1``) and
 ``z`` the depth from the subject's centre plane in the same units. The head sees
-``[feature(x, y), z]`` and returns the occupancy probability.
+``[feature(x, y), z]`` (optionally with sin/cos of z at ``depth_frequencies``
+octaves) and returns the occupancy probability.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
@@ -77,10 +80,19 @@ class PixelAlignedIF(nn.Module):
         a list over stacks with ``all_stacks`` (intermediate supervision)."""
         if points.ndim != 3 or points.shape[-1] != 3:
             raise ValueError(f"points: expected shape (B, N, 3), got {tuple(points.shape)}")
-        z = points[..., 2].unsqueeze(1).to(maps[0].dtype)  # (B, 1, N)
+        z = self.depth_features(points[..., 2].to(maps[0].dtype))
         chosen = maps if all_stacks else maps[-1:]
         out = [self.head(torch.cat([sample_pixel_features(m, points[..., :2]), z], 1), logits) for m in chosen]
         return out if all_stacks else out[0]
+
+    def depth_features(self, z: torch.Tensor) -> torch.Tensor:
+        """(B, N) normalised depth → (B, 1 + 2K, N): z, then sin/cos(2^k π z) for k < K."""
+        k = self.cfg.depth_frequencies
+        if k == 0:
+            return z.unsqueeze(1)
+        f = (2.0 ** torch.arange(k, device=z.device, dtype=z.dtype)) * math.pi
+        a = z.unsqueeze(1) * f[None, :, None]
+        return torch.cat([z.unsqueeze(1), torch.sin(a), torch.cos(a)], 1)
 
     def forward(self, images: torch.Tensor, points: torch.Tensor) -> list[torch.Tensor]:
         """Training forward: per-stack occupancy logits (B, N)."""

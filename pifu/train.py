@@ -104,14 +104,16 @@ def _dist_setup(device_kind: str):
 
 
 @torch.no_grad()
-def validate(model, items: list[dict], device, batch_size: int = 4) -> dict[str, float]:
+def validate(model, items: list[dict], device, batch_size: int = 4,
+             memory_format: torch.memory_format = torch.contiguous_format) -> dict[str, float]:
     """Scores of the last stack on fixed validation items (points thresholded at 0.5)."""
     model.eval()
     preds, labs = [], []
     for s in range(0, len(items), batch_size):
         b = _collate(items[s : s + batch_size])
         net = model.module if hasattr(model, "module") else model
-        occ = net.query(net.encode(b["image"].to(device)), b["points"].to(device))
+        img = b["image"].to(device).contiguous(memory_format=memory_format)
+        occ = net.query(net.encode(img), b["points"].to(device))
         preds.append(occ.float().cpu() > 0.5)
         labs.append(b["labels"] > 0.5)
     model.train()
@@ -153,6 +155,8 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
         if cfg.resume and not ckpt_path.is_file():
             raise InputError(f"--resume: {ckpt_path} does not exist")
         out.mkdir(parents=True, exist_ok=True)
+        if cfg.force and not cfg.resume:  # starting over, as asked: the old run's log goes with it
+            (out / "metrics.jsonl").unlink(missing_ok=True)
     model_cfg = model_config if model_config is not None else _model_config(cfg)
     model_cfg.validate()
     torch.manual_seed(cfg.seed)
@@ -165,6 +169,13 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
     use_amp = cfg.amp and device_kind == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     step = 0
+    if cfg.init_weights is not None and not cfg.resume:
+        from .checkpoint import load_model
+
+        init, info = load_model(cfg.init_weights)
+        if config_to_dict(init.cfg) != config_to_dict(model_cfg):
+            raise InputError(f"init_weights {cfg.init_weights}: trained with another model config ({init.cfg.name!r})")
+        model.load_state_dict(init.state_dict())
     if cfg.resume:
         state = load_training_state(ckpt_path, model_cfg)
         model.load_state_dict(state["model"])
@@ -240,7 +251,7 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
         last = step == stop_at
         if step % cfg.val_every == 0 or last:
             if rank == 0:
-                scores = validate(model, val_items, device)
+                scores = validate(model, val_items, device, memory_format=memory_format)
                 _log(log, {"event": "val", "step": step, **scores, "seconds": time.perf_counter() - t0})
                 if bar is not None:
                     bar.set_postfix(loss=f"{np.mean(running[-20:] or [0]):.4f}", val_iou=f"{scores['iou']:.3f}")
@@ -278,7 +289,7 @@ def _model_config(cfg: TrainConfig):
 def _params_in_sync(model, dist) -> bool:
     """Whether every rank holds the same weights (DDP's promise), by comparing sums."""
     flat = torch.cat([p.detach().double().flatten() for p in model.parameters()])
-    probe = torch.stack([flat.sum(), (flat * torch.arange(len(flat), dtype=torch.float64)).sum() / len(flat)])
+    probe = torch.stack([flat.sum(), (flat * torch.arange(len(flat), dtype=torch.float64, device=flat.device)).sum() / len(flat)])
     lo, hi = probe.clone(), probe.clone()
     dist.all_reduce(lo, op=dist.ReduceOp.MIN)
     dist.all_reduce(hi, op=dist.ReduceOp.MAX)

@@ -42,6 +42,10 @@ class TrainConfig:
                           "measured 1.5x faster; tiny encoders run faster without)"},
     )
     threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
+    init_weights: Optional[Path] = field(
+        default=None,
+        metadata={"help": "start from these weights (a model.safetensors of the same config): fine-tuning, with a fresh optimizer"},
+    )
     stop_after: Optional[int] = field(
         default=None,
         metadata={"help": "end this invocation after N steps (checkpointed; continue with --resume), e.g. for job time limits"},

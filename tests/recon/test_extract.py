@@ -49,21 +49,66 @@ FIELDS = {
 
 @pytest.mark.parametrize("name", list(FIELDS))
 @pytest.mark.parametrize("resolution", [48, 97])
-def test_adaptive_sign_grid_equals_dense(name, resolution):
+def test_adaptive_sign_grid_equals_dense(name, resolution, monkeypatch):
+    import recon.extract as ex
+
+    seen = {}  # the adaptive run's sample store and every batch it evaluated, for the diagnosis
+    original = ex._SparseBlocks.__init__
+
+    def recording_init(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        seen["blocks"], seen["batches"], evaluate_batch = self, [], self.eval_fn
+
+        def recorded(p):
+            g = evaluate_batch(p)
+            seen["batches"].append((p.copy(), g.copy()))
+            return g
+
+        self.eval_fn = recorded
+
     field = FIELDS[name]()
-    a, d = _run(field, resolution), _run(field, resolution, dense=True)
+    monkeypatch.setattr(ex._SparseBlocks, "__init__", recording_init)
+    a = _run(field, resolution)
+    monkeypatch.undo()
+    d = _run(field, resolution, dense=True)
     assert a.sign_grid.shape == d.sign_grid.shape == a.grid.shape
     wrong = a.sign_grid != d.sign_grid
     # the message says enough to tell a refinement miss from a sign-grid bookkeeping error
     assert not wrong.any(), (
         f"{int(wrong.sum())} samples differ at {np.argwhere(wrong)[:5].tolist()}; evaluated there: "
         f"{a.evaluated_grid[wrong][:5].tolist()}; adaptive inside: {a.sign_grid[wrong][:5].tolist()}; "
-        f"faces {len(a.mesh.faces)} vs {len(d.mesh.faces)}; rounds {a.stats.refinement_rounds}"
+        f"faces {len(a.mesh.faces)} vs {len(d.mesh.faces)}; rounds {a.stats.refinement_rounds}\n"
+        + _diagnose(field, a.grid, seen, np.argwhere(wrong)[:3])
     )
     assert a.stats.evaluations < d.stats.evaluations
     # same grid, same signs, same values where it matters, same blocks -> the very same mesh
     assert len(a.mesh.faces) == len(d.mesh.faces)
     np.testing.assert_array_equal(np.sort(a.mesh.vertices, axis=0), np.sort(d.mesh.vertices, axis=0))
+
+
+def _diagnose(field, grid, seen, samples) -> str:
+    """Per disagreeing sample: what its evaluation batch returned, what the store and each
+    block holding it keep, and a fresh evaluation — telling a bookkeeping error (blocks
+    differ from the store) from a field that answered differently (store ≠ fresh)."""
+    from recon.field import evaluate
+
+    sb, lines = seen["blocks"], []
+    keys, vals = np.concatenate(sb._store_keys), np.concatenate(sb._store_vals)
+    for i in samples:
+        p = i + 1  # padded index
+        lines.append(f"sample {i.tolist()} at {grid.world(i[None])[0].tolist()}: store g {vals[keys == sb.key(p[None])[0]].tolist()}, "
+                     f"fresh value {evaluate(field, grid.world(i[None])).tolist()}")
+        for slot in range(sb.count):
+            loc = p - sb.coords[slot] * sb.B
+            if ((loc >= 0) & (loc <= sb.B)).all():
+                lines.append(f"  block {sb.coords[slot].tolist()}: g {sb.vals[slot][tuple(loc)]} known {sb.known[slot][tuple(loc)]}")
+        for k, (bp, bg) in enumerate(seen["batches"]):
+            hit = np.flatnonzero((bp == p).all(1))
+            if len(hit):
+                again = evaluate(field, grid.world(bp - 1))
+                lines.append(f"  batch {k} ({len(bp)} points): g {bg[hit].tolist()}; the whole batch again: values "
+                             f"{again[hit].tolist()}, max |change| {float(np.abs(np.abs(again) - np.abs(bg)).max()):.3g}")
+    return "\n".join(lines)
 
 
 def test_soft_field_really_is_low_contrast():
