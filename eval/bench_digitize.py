@@ -10,7 +10,6 @@ ratio) and writes ``bench_digitize.json`` and a Chamfer-vs-seconds chart.
 
 from __future__ import annotations
 
-import json
 import platform
 import statistics
 from dataclasses import dataclass, field
@@ -72,7 +71,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     from recon.extract import ExtractConfig
     from recon.io import check_output_path, prepare_output_folder, read_mesh, write_json, write_mesh
 
-    from .metrics import EvalConfig, evaluate_meshes
+    from .metrics import DEFINITION_VERSION, EvalConfig, evaluate_meshes
 
     out = prepare_output_folder(cmd.output_dir)
     json_path = check_output_path(out / "bench_digitize.json", force=cmd.force, suffixes=(".json",))
@@ -134,7 +133,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         }
     record = {
         "benchmark": "recon bench digitize",
-        "metrics_definition": eval_cfg and "recon-metrics/1",
+        "metrics_definition": DEFINITION_VERSION,
         "checkpoint": str(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT),
         "checkpoint_info": rec.info,
         "resolution": cmd.resolution,

@@ -18,7 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -330,7 +330,3 @@ class SingleImageDataset:
         else:
             idx = rng.choice(len(pts), n, replace=len(pts) < n)
         return pts[idx], lab[idx]
-
-
-def describe_sampling(cfg: SamplingConfig) -> dict:
-    return asdict(cfg)

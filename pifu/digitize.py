@@ -77,7 +77,7 @@ class PreparedImage:
     loaded: LoadedImage
 
 
-def image_camera(loaded: LoadedImage, subject_size_m: float, margin: float) -> OrthographicCamera:
+def image_camera(loaded: LoadedImage, subject_size_m: float) -> OrthographicCamera:
     """The image's own orthographic camera (see the module doc)."""
     if not subject_size_m > 0:
         raise InputError(f"subject_size_m: expected a positive size in metres, got {subject_size_m}")
@@ -91,7 +91,7 @@ def prepare_image(loaded: LoadedImage, cfg: PifuConfig, camera=None, *, subject_
     """Crop and scale the subject as in training (:func:`pifu.image.subject_box`)."""
     h, w = loaded.mask.shape
     if camera is None:
-        cam = image_camera(loaded, subject_size_m, cfg.margin)
+        cam = image_camera(loaded, subject_size_m)
         full = ViewFrame.from_camera(cam, z_center=0.0)
     else:
         ow, oh = loaded.original_size

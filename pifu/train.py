@@ -15,12 +15,12 @@ command under ``torchrun`` (DDP; gloo on CPU, NCCL on CUDA), e.g.
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
+
 import numpy as np
 import torch
 import torch.nn.functional as F
