@@ -182,3 +182,19 @@ def test_cli_digitizes_a_folder(tmp_path):
     assert a.is_watertight and len(a.faces) == len(b.faces)  # same pixels, same mesh
     # no camera: the image's own frame, the subject 1.7 m on its larger side (y down)
     assert a.bounds[1, 1] - a.bounds[0, 1] == pytest.approx(1.7, abs=0.1)
+
+
+def test_bench_digitize_end_to_end(tiny_set, tmp_path):
+    """`recon bench digitize` on a tiny held-out set: a row per image and mode, a summary, a chart."""
+    from eval.bench_digitize import BenchDigitizeConfig, run_bench_digitize
+
+    cfg = BenchDigitizeConfig(views=tiny_set, output_dir=tmp_path / "bench", resolution=64, image_resolution=128,
+                              scans=1, views_per_scan=2, dense_images=1)
+    assert run_bench_digitize(cfg) == 0
+    record = json.loads((tmp_path / "bench" / "bench_digitize.json").read_text())
+    assert [r["mode"] for r in record["rows"]] == ["adaptive", "dense", "adaptive"]
+    assert record["summary"]["images"] == 2 and record["metrics_definition"] == "recon-metrics/1"
+    assert record["summary"]["dense"]["evaluated_fraction_median"] < 1
+    assert (tmp_path / "bench" / "bench_digitize.png").stat().st_size > 0
+    with pytest.raises(InputError, match="expected 5 scans"):
+        run_bench_digitize(BenchDigitizeConfig(views=tiny_set, output_dir=tmp_path / "b2", image_resolution=128, scans=5))
