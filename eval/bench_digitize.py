@@ -137,6 +137,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "checkpoint": str(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT),
         "checkpoint_info": rec.info,
         "resolution": cmd.resolution,
+        "level": rec.level,
         "image_resolution": cmd.image_resolution,
         "machine": {"cpu": platform.processor() or platform.machine(), "device": cmd.device},
         "summary": summary,

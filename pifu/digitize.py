@@ -44,9 +44,11 @@ class PifuField(Field):
     """Occupancy from a PIFu model for one encoded image, over the view cube in the
     image's camera frame (metres). Points outside the cube are outside."""
 
-    def __init__(self, model: PixelAlignedIF, maps: list[torch.Tensor], frame: ViewFrame) -> None:
+    def __init__(self, model: PixelAlignedIF, maps: list[torch.Tensor], frame: ViewFrame, level: float = 0.5) -> None:
         lo, hi = frame.camera_bounds()
-        super().__init__(Bounds(tuple(lo), tuple(hi)), FieldKind.OCCUPANCY)
+        if not 0.0 < level < 1.0:
+            raise InputError(f"level: expected an occupancy level in (0, 1), got {level}")
+        super().__init__(Bounds(tuple(lo), tuple(hi)), FieldKind.OCCUPANCY, level=level)
         self.model, self.maps, self.frame = model, maps, frame
         self.device = maps[0].device
         h = frame.size / 2
@@ -138,20 +140,27 @@ class Reconstructor:
     def device(self) -> torch.device:
         return next(self.model.parameters()).device
 
+    @property
+    def level(self) -> float:
+        """The occupancy level meshes are extracted at: the checkpoint's calibrated
+        ``extraction_level`` (docs/PIFU.md) if it has one, else 0.5."""
+        return float(self.info.get("extraction_level", 0.5))
+
     @torch.no_grad()
-    def field(self, prepared: PreparedImage) -> PifuField:
+    def field(self, prepared: PreparedImage, level: float | None = None) -> PifuField:
         img = prepared.image[None].to(self.device)
         if self.device.type == "cpu" and self.config.encoder.channels >= 64:  # as in training (pifu.train)
             img = img.contiguous(memory_format=torch.channels_last)
         maps = self.model.encode(img)
-        return PifuField(self.model, maps, prepared.frame)
+        return PifuField(self.model, maps, prepared.frame, self.level if level is None else level)
 
     def digitize(self, image: str | Path, mask: str | Path | None = None, camera=None, *,
                  extract=None, post=None, colors: bool = True, subject_depth_m: float | None = None,
-                 subject_size_m: float = DEFAULT_SUBJECT_SIZE_M):
+                 subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, level: float | None = None):
         """Image file → (mesh in the world frame, record). ``extract``: an
         :class:`recon.extract.ExtractConfig` (default: adaptive, 256); ``post``: a
-        :class:`recon.post.PostConfig` (default: keep the largest component)."""
+        :class:`recon.post.PostConfig` (default: keep the largest component); ``level``:
+        the occupancy level (default: :attr:`level`)."""
         from recon.extract import ExtractConfig, Extractor
         from recon.post import PostConfig, postprocess
 
@@ -160,7 +169,7 @@ class Reconstructor:
         prepared = prepare_image(loaded, self.config, camera, subject_depth_m=subject_depth_m,
                                  subject_size_m=subject_size_m)
         t_prep = time.perf_counter()
-        fld = self.field(prepared)
+        fld = self.field(prepared, level)
         t_enc = time.perf_counter()
         result = Extractor(extract or ExtractConfig(resolution=256)).extract(fld)
         t_ext = time.perf_counter()
@@ -176,6 +185,7 @@ class Reconstructor:
             "notes": loaded.notes + report.notes,
             "frame": "camera world frame" if camera is not None else "image orthographic camera frame (x right, y down, z away; m)",
             "view_frame": prepared.frame.to_dict(),
+            "level": fld.level,
             "extraction": result.stats.to_dict(),
             "seconds": {"prepare": t_prep - t0, "encode": t_enc - t_prep, "extract": t_ext - t_enc,
                         "post": t_end - t_ext, "total": t_end - t0},

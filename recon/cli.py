@@ -25,6 +25,7 @@ from eval.metrics import EvalConfig  # noqa: E402
 from eval.synth import ScanSetConfig  # noqa: E402
 from eval.video import VideoConfig  # noqa: E402
 from eval.bench_digitize import BenchDigitizeConfig  # noqa: E402
+from eval.calibrate_level import LevelConfig  # noqa: E402
 from pifu.train_config import TrainConfig as PifuTrainConfig  # noqa: E402
 
 __all__ = ["main", "ExtractCommand"]
@@ -293,6 +294,10 @@ class DigitizeCommand:
     )
     resolution: int = field(default=256, metadata={"help": "extraction grid resolution along the view cube"})
     dense: bool = field(default=False, metadata={"help": "evaluate the dense grid instead of adaptively"})
+    level: Optional[float] = field(
+        default=None,
+        metadata={"help": "occupancy level of the surface (default: the checkpoint's calibrated level, else 0.5)"},
+    )
     colors: bool = field(default=True, metadata={"help": "vertex colours sampled from the image (front projection)"})
     subject_size_m: float = field(
         default=1.7, metadata={"help": "without a camera: the larger side of the subject's mask box in metres"}
@@ -348,7 +353,7 @@ class DigitizeCommand:
             mesh, record = rec.digitize(
                 img, mask, camera, extract=ExtractConfig(resolution=self.resolution, dense=self.dense),
                 post=self.post, colors=self.colors, subject_depth_m=self.subject_depth_m,
-                subject_size_m=self.subject_size_m,
+                subject_size_m=self.subject_size_m, level=self.level,
             )
             write_mesh(mesh, out, force=self.force)
             record["output"] = str(out)
@@ -385,6 +390,16 @@ class BenchDigitizeCommand(BenchDigitizeConfig):
         return run_bench_digitize(self)
 
 
+@dataclass
+class BenchLevelCommand(LevelConfig):
+    """Choose a PIFu model's extraction level on validation views (Chamfer per level; JSON, calibrated model)."""
+
+    def main(self) -> int:
+        from eval.calibrate_level import run_calibrate_level
+
+        return run_calibrate_level(self)
+
+
 VERBS: dict[str, type] = {"extract": ExtractCommand, "eval": EvalCommand, "digitize": DigitizeCommand}
 TRAIN_VERBS: dict[str, type] = {"pifu": TrainPifuCommand}
 BENCH_VERBS: dict[str, type] = {
@@ -393,6 +408,7 @@ BENCH_VERBS: dict[str, type] = {
     "eval": BenchEvalCommand,
     "synth": BenchSynthCommand,
     "digitize": BenchDigitizeCommand,
+    "level": BenchLevelCommand,
 }
 
 

@@ -135,10 +135,11 @@ def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
     assert m.chamfer_cm < CHAMFER_BOUND_CM, m.chamfer_cm
 
 
-#: The shipped model measured 8.55 cm on the shipped example at 128^3 (docs/PIFU.md);
-#: the bound leaves room for floating-point differences between machines. A wrong
-#: frame (e.g. a flipped or misplaced camera) or broken weights land far above it.
-CHAMFER_BOUND_CM = 10.0
+#: The shipped model (calibrated level 0.8) measured 3.84 cm on the shipped example at
+#: 128^3 (docs/PIFU.md); the bound leaves room for floating-point differences between
+#: machines. A wrong frame (a flipped or misplaced camera), broken weights or a lost
+#: calibration (8.55 cm at level 0.5) land above it.
+CHAMFER_BOUND_CM = 5.0
 
 
 def test_cli_rejects_bad_input_with_a_message(tmp_path, tiny_model_file, capsys):
@@ -198,3 +199,20 @@ def test_bench_digitize_end_to_end(tiny_set, tmp_path):
     assert (tmp_path / "bench" / "bench_digitize.png").stat().st_size > 0
     with pytest.raises(InputError, match="expected 5 scans"):
         run_bench_digitize(BenchDigitizeConfig(views=tiny_set, output_dir=tmp_path / "b2", image_resolution=128, scans=5))
+
+
+def test_level_calibration_writes_a_model_that_digitize_follows(tiny_set, tmp_path):
+    from eval.calibrate_level import LevelConfig, run_calibrate_level
+    from pifu import load
+
+    cfg = LevelConfig(views=tiny_set, scans=("stick_000",), levels=(0.5, 0.8), view_step=2, image_resolution=128,
+                      resolution=32, output=tmp_path / "level.json", output_model=tmp_path / "calibrated.safetensors")
+    assert run_calibrate_level(cfg) == 0
+    record = json.loads((tmp_path / "level.json").read_text())
+    best = min(record["rows"], key=lambda r: r["chamfer_cm_mean"])["level"]
+    assert record["best_level"] == best and len(record["rows"][0]["chamfer_cm"]) == 2
+    rec = load(tmp_path / "calibrated.safetensors")
+    assert rec.level == best
+    from pifu import load_reconstructor
+
+    assert rec.info["step"] == load_reconstructor().info["step"]  # the same weights, one more record
