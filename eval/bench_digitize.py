@@ -33,6 +33,9 @@ class BenchDigitizeConfig:
     image_resolution: int = field(default=512, metadata={"help": "which rendered size to feed (rgb_<R>.png)"})
     scans: int = field(default=20, metadata={"help": "held-out scans to use (first N)"})
     views_per_scan: int = field(default=4, metadata={"help": "views per scan (first N, in yaw order)"})
+    level: Optional[float] = field(
+        default=None, metadata={"help": "occupancy level (default: the checkpoint's calibrated level, else 0.5)"}
+    )
     dense_images: int = field(default=2, metadata={"help": "also extract the first N images densely (slow) for the ratio"})
     device: str = field(default="cpu", metadata={"help": "cpu or cuda"})
     keep_meshes: bool = field(default=False, metadata={"help": "write each mesh to OUTPUT_DIR/meshes"})
@@ -88,7 +91,8 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         modes = [False] + ([True] if k < cmd.dense_images else [])
         for dense in modes:
             mesh, record = rec.digitize(it["image"], it["mask"], cam,
-                                        extract=ExtractConfig(resolution=cmd.resolution, dense=dense), colors=False)
+                                        extract=ExtractConfig(resolution=cmd.resolution, dense=dense), colors=False,
+                                        level=cmd.level)
             if it["scan"] not in gts:
                 gts[it["scan"]] = read_mesh(it["gt"])
             m = evaluate_meshes(mesh, gts[it["scan"]], eval_cfg)
@@ -137,7 +141,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "checkpoint": str(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT),
         "checkpoint_info": rec.info,
         "resolution": cmd.resolution,
-        "level": rec.level,
+        "level": rec.level if cmd.level is None else cmd.level,
         "image_resolution": cmd.image_resolution,
         "machine": {"cpu": platform.processor() or platform.machine(), "device": cmd.device},
         "summary": summary,

@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from recon.errors import InputError
-from recon.io import current_umask
+from recon.io import current_umask, json_default
 
 from .config import PifuConfig, config_from_dict, config_to_dict
 from .model import PixelAlignedIF, build_model
@@ -92,13 +92,11 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[PixelAli
 
 def save_training_state(path: Path, model: PixelAlignedIF, opt: torch.optim.Optimizer, step: int, cfg: PifuConfig,
                         train_config: dict) -> Path:
-    from .train import _jsonable
-
     path = Path(path)
     state = {
         "format": MODEL_FORMAT,
         "config": json.dumps(config_to_dict(cfg)),
-        "train_config": json.dumps(_jsonable(train_config)),
+        "train_config": json.dumps(train_config, default=json_default),
         "step": int(step),
         "model": model.state_dict(),
         "optimizer": opt.state_dict(),

@@ -27,7 +27,7 @@ from recon.camera import OrthographicCamera
 from recon.errors import InputError
 
 from .frame import ViewFrame
-from .image import crop_square, subject_box
+from .image import crop_square, subject_box, to_network_input
 
 __all__ = ["SamplingConfig", "AugmentConfig", "occupancy_samples", "list_views", "SingleImageDataset", "ViewRecord"]
 
@@ -293,10 +293,9 @@ class SingleImageDataset:
         if aug.flip and rng.random() < 0.5:
             rgb, m_in, m = rgb[:, ::-1], m_in[:, ::-1], m[:, ::-1]
             frame = frame.flipped()
-        image = (np.clip(rgb, 0, 1) * 2 - 1) * m_in[..., None]
         points, labels = self._points(self.views[i].scan_dir, frame, rng)
         return {
-            "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1), dtype=np.float32)),
+            "image": to_network_input(np.clip(rgb, 0, 1), m_in),
             "points": torch.from_numpy(points.astype(np.float32)),
             "labels": torch.from_numpy(labels.astype(np.float32)),
             "frame": frame,

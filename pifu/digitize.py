@@ -51,12 +51,7 @@ class PifuField(Field):
         super().__init__(Bounds(tuple(lo), tuple(hi)), FieldKind.OCCUPANCY, level=level)
         self.model, self.maps, self.frame = model, maps, frame
         self.device = maps[0].device
-        h = frame.size / 2
-        # camera metres → normalised coordinates as one affine map on the device
-        a = np.array([frame.scale / h * (-1 if frame.mirror else 1), frame.scale / h, frame.scale / h])
-        b = np.array([frame.cx / h - 1, frame.cy / h - 1, -frame.z_center * frame.scale / h])
-        if frame.mirror:
-            b[0] = -b[0]
+        a, b = frame.normalization()
         self._a = torch.tensor(a, dtype=torch.float32, device=self.device)
         self._b = torch.tensor(b, dtype=torch.float32, device=self.device)
 

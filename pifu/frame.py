@@ -86,26 +86,22 @@ class ViewFrame:
     def camera_to_world(self, Xc: np.ndarray) -> np.ndarray:
         return (np.asarray(Xc, np.float64) - self.t) @ self.R
 
+    def normalization(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(a, b)`` (3,) each: normalised coordinates are ``camera_metres * a + b``
+        (the flip included), the one affine map every caller shares."""
+        h, m = self.size / 2, -1.0 if self.mirror else 1.0
+        a = np.array([self.scale / h * m, self.scale / h, self.scale / h])
+        b = np.array([(self.cx / h - 1) * m, self.cy / h - 1, -self.z_center * self.scale / h])
+        return a, b
+
     def camera_to_normalized(self, Xc: np.ndarray) -> np.ndarray:
         """Camera-frame metres (N, 3) → normalised view coordinates (N, 3)."""
-        Xc = np.asarray(Xc, np.float64)
-        h = self.size / 2
-        out = np.empty_like(Xc)
-        out[:, 0] = (Xc[:, 0] * self.scale + self.cx) / h - 1
-        out[:, 1] = (Xc[:, 1] * self.scale + self.cy) / h - 1
-        out[:, 2] = (Xc[:, 2] - self.z_center) * self.scale / h
-        if self.mirror:
-            out[:, 0] = -out[:, 0]
-        return out
+        a, b = self.normalization()
+        return np.asarray(Xc, np.float64) * a + b
 
     def normalized_to_camera(self, n: np.ndarray) -> np.ndarray:
-        n = np.array(n, np.float64)
-        if self.mirror:
-            n[:, 0] = -n[:, 0]
-        h = self.size / 2
-        return np.stack(
-            [((n[:, 0] + 1) * h - self.cx) / self.scale, ((n[:, 1] + 1) * h - self.cy) / self.scale,
-             n[:, 2] * h / self.scale + self.z_center], 1)
+        a, b = self.normalization()
+        return (np.asarray(n, np.float64) - b) / a
 
     def world_to_normalized(self, X: np.ndarray) -> np.ndarray:
         return self.camera_to_normalized(self.world_to_camera(X))

@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from recon.errors import InputError
+from recon.io import json_default, write_json
 
 from .checkpoint import load_training_state, save_model, save_training_state
 from .config import config_to_dict, named_config
@@ -210,7 +211,7 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
     )
     log = open(out / "metrics.jsonl", "a", encoding="utf-8") if rank == 0 else None
     if rank == 0:
-        (out / "train_config.json").write_text(json.dumps(_jsonable(asdict(cfg)), indent=2))
+        write_json(asdict(cfg), out / "train_config.json", force=True)
         _log(log, {"event": "start", "step": step, "parameters": count_parameters(model), "world_size": world,
                    "device": str(device), "train_views": len(ds), "val_views": len(val_items),
                    "train_scans": len(train_scans), "val_scans": val_scans})
@@ -296,18 +297,8 @@ def _params_in_sync(model, dist) -> bool:
     return bool(torch.equal(lo, hi))
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, Path):
-        return str(x)
-    return x
-
-
 def _log(fh, record: dict) -> None:
-    fh.write(json.dumps(_jsonable(record)) + "\n")
+    fh.write(json.dumps(record, default=json_default) + "\n")
     fh.flush()
 
 

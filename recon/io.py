@@ -62,6 +62,7 @@ __all__ = [
     "atomic_write",
     "check_output_path",
     "current_umask",
+    "json_default",
     "prepare_output_folder",
     "read_mesh",
     "write_json",
@@ -246,7 +247,8 @@ def atomic_write(
 # --------------------------------------------------------------------------------------
 
 
-def _json_default(value: Any) -> Any:
+def json_default(value: Any) -> Any:
+    """``json.dumps(..., default=json_default)``: numpy values and paths as JSON."""
     # numpy scalars/arrays and paths show up in metrics and metadata everywhere.
     if isinstance(value, np.ndarray):
         return value.tolist()
@@ -273,7 +275,7 @@ def write_json(
     check_output_path(path, force=force, suffixes=(".json",))
     try:
         text = json.dumps(
-            obj, indent=2, sort_keys=sort_keys, allow_nan=False, default=_json_default
+            obj, indent=2, sort_keys=sort_keys, allow_nan=False, default=json_default
         )
     except (TypeError, ValueError) as exc:
         raise InputError(
