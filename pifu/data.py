@@ -4,7 +4,10 @@ Per scan, :func:`occupancy_samples` draws points on the surface perturbed by Gau
 noise (one share per ``sigmas_m``, in metres) plus uniform points in a box around the
 scan, labels them inside/outside by libigl's fast winding number, and caches them
 (``<scan>/cache/pifu_samples_<key>.npz``, written atomically; the key hashes every
-parameter, so a changed setting never reads a stale cache).
+parameter, so a changed setting never reads a stale cache). :func:`hull_samples`
+adds, when asked (``hull_fraction``), uniform points in the scan's own box, of which
+each view keeps those inside its silhouette: the visual hull, where one image leaves
+depth open and PIFu's sampling (surface and view-cube points) supervises little.
 
 :class:`SingleImageDataset` reads a single-image set (``recon synth single-image``)
 and yields, per view: the cropped, augmented image the network sees and points in
@@ -29,7 +32,8 @@ from recon.errors import InputError
 from .frame import ViewFrame
 from .image import crop_square, subject_box, to_network_input
 
-__all__ = ["SamplingConfig", "AugmentConfig", "occupancy_samples", "list_views", "SingleImageDataset", "ViewRecord"]
+__all__ = ["SamplingConfig", "AugmentConfig", "occupancy_samples", "hull_samples", "list_views", "SingleImageDataset",
+           "ViewRecord"]
 
 
 @dataclass
@@ -44,6 +48,12 @@ class SamplingConfig:
     uniform_fraction: float = field(
         default=1 / 16, metadata={"help": "share of points drawn uniformly in the view cube (PIFu: 1/16)"}
     )
+    hull_fraction: float = field(
+        default=0.0,
+        metadata={"help": "share of points drawn uniformly in the scan's box among those that project inside the "
+                          "view's silhouette: the depth the image cannot show (0: PIFu's sampling)"},
+    )
+    hull_pad_m: float = field(default=0.05, metadata={"help": "padding (m) of the scan's box for --hull-fraction"})
     balance: bool = field(default=True, metadata={"help": "draw half the points inside and half outside"})
     cache_points: int = field(default=200_000, metadata={"help": "cached surface points per scan and sigma"})
     sample_seed: int = field(default=0, metadata={"help": "seed of the cached samples"})
@@ -55,9 +65,20 @@ class SamplingConfig:
             raise InputError(f"sigmas_m: expected positive standard deviations in metres, got {list(self.sigmas_m)}")
         if not 0 <= self.uniform_fraction < 1:
             raise InputError(f"uniform_fraction: expected a share in [0, 1), got {self.uniform_fraction}")
+        if not 0 <= self.hull_fraction < 1 or not self.uniform_fraction + self.hull_fraction < 1:
+            raise InputError(
+                f"hull_fraction: expected a share in [0, 1) leaving room for surface points beside uniform_fraction "
+                f"{self.uniform_fraction}, got {self.hull_fraction}"
+            )
+        if not self.hull_pad_m >= 0:
+            raise InputError(f"hull_pad_m: expected a padding >= 0 m, got {self.hull_pad_m}")
 
     def cache_key(self) -> str:
         d = {"sigmas_m": list(self.sigmas_m), "cache_points": self.cache_points, "seed": self.sample_seed, "v": 1}
+        return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
+
+    def hull_cache_key(self) -> str:
+        d = {"pad_m": self.hull_pad_m, "cache_points": self.cache_points, "seed": self.sample_seed, "v": 1}
         return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -121,11 +142,39 @@ def occupancy_samples(scan_dir: Path, cfg: SamplingConfig) -> dict[str, np.ndarr
         "uniform": uniform.astype(np.float32),
         "uniform_inside": inside[surface.shape[0] * surface.shape[1]:],
     }
+    _write_cache(path, out)
+    return out
+
+
+def hull_samples(scan_dir: Path, cfg: SamplingConfig) -> dict[str, np.ndarray]:
+    """Cached labelled points uniform in the scan's bounding box padded by ``hull_pad_m``:
+    ``points`` (H, 3) float32 world metres, ``inside`` (H,) bool. Per view, the dataset
+    keeps those that project inside the silhouette (the visual hull), where a single
+    image leaves depth open. A separate cache, so PIFu's samples keep their key."""
+    import igl
+
+    from recon.io import read_mesh
+
+    scan_dir = Path(scan_dir)
+    path = scan_dir / "cache" / f"pifu_hull_{cfg.hull_cache_key()}.npz"
+    if path.is_file():
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    mesh = read_mesh(scan_dir / "scan.ply")
+    V, F = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    rng = np.random.default_rng([cfg.sample_seed, int(hashlib.sha1(scan_dir.name.encode()).hexdigest()[:8], 16), 1])
+    lo, hi = mesh.bounds[0] - cfg.hull_pad_m, mesh.bounds[1] + cfg.hull_pad_m
+    pts = rng.uniform(lo, hi, (cfg.cache_points // 2, 3))
+    out = {"points": pts.astype(np.float32), "inside": igl.fast_winding_number(V, F, pts) > 0.5}
+    _write_cache(path, out)
+    return out
+
+
+def _write_cache(path: Path, arrays: dict[str, np.ndarray]) -> None:
     path.parent.mkdir(exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **out)
+    np.savez(tmp, **arrays)
     os.replace(tmp, path)
-    return out
 
 
 # ----------------------------------------------------------------------------- views
@@ -228,10 +277,13 @@ class SingleImageDataset:
         self.sampling, self.augment = sampling, augment or AugmentConfig.none()
         self.seed, self.epoch = int(seed), 0
         self._samples: dict[Path, dict] = {}
+        self._hull: dict[Path, dict] = {}
         self._images: dict[int, tuple] = {}
         if preload:
             for rec in self.views:
                 self.samples(rec.scan_dir)
+                if sampling.hull_fraction > 0:
+                    self.hull(rec.scan_dir)
 
     def __len__(self) -> int:
         return len(self.views)
@@ -243,6 +295,11 @@ class SingleImageDataset:
         if scan_dir not in self._samples:
             self._samples[scan_dir] = occupancy_samples(scan_dir, self.sampling)
         return self._samples[scan_dir]
+
+    def hull(self, scan_dir: Path) -> dict:
+        if scan_dir not in self._hull:
+            self._hull[scan_dir] = hull_samples(scan_dir, self.sampling)
+        return self._hull[scan_dir]
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -293,7 +350,7 @@ class SingleImageDataset:
         if aug.flip and rng.random() < 0.5:
             rgb, m_in, m = rgb[:, ::-1], m_in[:, ::-1], m[:, ::-1]
             frame = frame.flipped()
-        points, labels = self._points(self.views[i].scan_dir, frame, rng)
+        points, labels = self._points(self.views[i].scan_dir, frame, m, rng)
         return {
             "image": to_network_input(np.clip(rgb, 0, 1), m_in),
             "points": torch.from_numpy(points.astype(np.float32)),
@@ -301,14 +358,17 @@ class SingleImageDataset:
             "frame": frame,
         }
 
-    def _points(self, scan_dir: Path, frame: ViewFrame, rng: np.random.Generator):
+    def _points(self, scan_dir: Path, frame: ViewFrame, silhouette: np.ndarray, rng: np.random.Generator):
+        """``silhouette`` (S, S) bool: the true mask of the image as the network sees it
+        (cropped, maybe mirrored), for the hull share."""
         cfg = self.sampling
         smp = self.samples(scan_dir)
         n = cfg.points_per_view
         n_uni = int(round(n * cfg.uniform_fraction))
+        n_hull = int(round(n * cfg.hull_fraction))
         # candidates: twice what is needed, so that balancing can choose
         S, K = smp["surface"].shape[:2]
-        pick = rng.integers(0, K, 2 * (n - n_uni))
+        pick = rng.integers(0, K, 2 * (n - n_uni - n_hull))
         which = rng.integers(0, S, len(pick))
         surf = frame.world_to_normalized(smp["surface"][which, pick])
         surf_in = smp["surface_inside"][which, pick]
@@ -316,8 +376,18 @@ class SingleImageDataset:
         keep = (np.abs(uni) <= 1).all(1)
         uni, uni_in = uni[keep], smp["uniform_inside"][keep]
         u = rng.choice(len(uni), size=min(len(uni), 2 * n_uni), replace=False) if len(uni) else np.empty(0, int)
-        pts = np.concatenate([surf, uni[u]])
-        lab = np.concatenate([surf_in, uni_in[u]])
+        pts, lab = [surf, uni[u]], [surf_in, uni_in[u]]
+        if n_hull:  # drawn after the other shares, so hull_fraction 0 keeps PIFu's random stream
+            hull = self.hull(scan_dir)
+            hp = frame.world_to_normalized(hull["points"])
+            px = np.floor((hp[:, :2] + 1) * (silhouette.shape[0] / 2)).astype(np.int64)
+            ok = (np.abs(hp) <= 1).all(1) & (px >= 0).all(1) & (px < silhouette.shape[0]).all(1)
+            ok[ok] = silhouette[px[ok, 1], px[ok, 0]]
+            cand = np.flatnonzero(ok)
+            h = rng.choice(cand, size=min(len(cand), 2 * n_hull), replace=False) if len(cand) else cand
+            pts.append(hp[h])
+            lab.append(hull["inside"][h])
+        pts, lab = np.concatenate(pts), np.concatenate(lab)
         ok = (np.abs(pts) <= 1).all(1)
         pts, lab = pts[ok], lab[ok]
         if cfg.balance:

@@ -106,6 +106,46 @@ def test_dataset_items_agree_with_their_images_under_every_augmentation(tiny_set
     assert 0 < mirrored < 4 * len(ds)  # both branches of the flip were exercised
 
 
+def test_hull_share_lies_in_the_silhouette_with_true_labels(tiny_set):
+    """The hull share: points inside the view's silhouette (cropped, zoomed, maybe
+    mirrored), labelled by the winding number, at most the asked share of candidates;
+    a zero share leaves PIFu's items exactly as they were."""
+    import igl
+
+    from pifu.data import AugmentConfig, SamplingConfig, SingleImageDataset
+    from recon.io import read_mesh
+
+    aug = AugmentConfig(background_probability=0.0, mask_jitter_px=0)
+    base = SamplingConfig(points_per_view=512, balance=False, cache_points=20_000)
+    only_hull = SamplingConfig(points_per_view=512, balance=False, cache_points=20_000, uniform_fraction=0.0,
+                               hull_fraction=0.99)
+    ds = SingleImageDataset(tiny_set, 64, 1.1, only_hull, aug, seed=0)
+    plain = SingleImageDataset(tiny_set, 64, 1.1, base, aug, seed=0)
+    same = SingleImageDataset(tiny_set, 64, 1.1, SamplingConfig(points_per_view=512, balance=False, cache_points=20_000,
+                                                                hull_fraction=0.0, hull_pad_m=0.3), aug, seed=0)
+    mesh = read_mesh(ds.views[0].scan_dir / "scan.ply")
+    V, F = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+
+    def in_silhouette(it):
+        support = it["image"].abs().sum(0).numpy() > 0  # the mask the points were chosen by
+        px = np.floor((it["points"].numpy()[:, :2] + 1) * 32).astype(int)
+        return support[px[:, 1], px[:, 0]].mean()
+
+    for epoch in range(2):
+        for i in range(len(ds)):
+            it = ds.item(i, epoch)
+            frame, p, lab = it["frame"], it["points"].numpy(), it["labels"].numpy() > 0.5
+            # all but the <= 10 surface candidates the 1 % surface share leaves; PIFu's far fewer
+            assert in_silhouette(it) > 0.98 > 0.9 > in_silhouette(plain.item(i, epoch))
+            world = frame.camera_to_world(frame.normalized_to_camera(p))
+            np.testing.assert_array_equal(lab, igl.fast_winding_number(V, F, world) > 0.5)
+            assert 0.05 < lab.mean() < 0.95  # both sides of the surface are in the hull
+            a, b = plain.item(i, epoch), same.item(i, epoch)
+            assert torch.equal(a["points"], b["points"]) and torch.equal(a["labels"], b["labels"])
+    with pytest.raises(InputError, match="hull_fraction"):
+        SamplingConfig(uniform_fraction=0.5, hull_fraction=0.5).validate()
+
+
 def test_named_configs_and_parameter_counts(tiny_config):
     paper = build_model(named_config("paper"))
     assert 15.0e6 < count_parameters(paper) < 16.2e6  # PIFu's ~15.6 M

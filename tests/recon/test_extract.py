@@ -108,7 +108,34 @@ def _diagnose(field, grid, seen, samples) -> str:
                 again = evaluate(field, grid.world(bp - 1))
                 lines.append(f"  batch {k} ({len(bp)} points): g {bg[hit].tolist()}; the whole batch again: values "
                              f"{again[hit].tolist()}, max |change| {float(np.abs(np.abs(again) - np.abs(bg)).max()):.3g}")
+                lines.append("  " + _batch_error_pattern(field, grid, bp, bg, again, k))
     return "\n".join(lines)
+
+
+def _batch_error_pattern(field, grid, bp, bg, again, k) -> str:
+    """What kind of error a wrongly evaluated batch carries: against a float64 evaluation
+    of the same points, is it float32 rounding, coordinates rounded to float16, a shift
+    of the points (grid origin), or noise of fp16-like size? Dumps the batch to
+    ``$RECON_FLAKE_DUMP`` (a folder) when that is set."""
+    import os
+
+    world64 = np.asarray(grid.origin) + (bp - 1).astype(np.float64) * grid.spacing
+    with torch.no_grad():
+        ref = field(torch.from_numpy(world64)).double().numpy()
+        half = field(torch.from_numpy(world64.astype(np.float16).astype(np.float32))).double().numpy()
+    rec = np.abs(bg.astype(np.float64))  # |g| = |value - level| for either side; level is 0 here
+    err, err_again, err_half = rec - np.abs(ref), np.abs(again) - np.abs(ref), rec - np.abs(half)
+    rel = np.abs(err) / np.maximum(np.abs(ref), 1e-6)
+    out = (f"batch {k} vs float64: recorded max err {np.abs(err).max():.3g} (median rel {np.median(rel):.3g}), "
+           f"again max err {np.abs(err_again).max():.3g}, recorded vs float16 coordinates max {np.abs(err_half).max():.3g}")
+    dump = os.environ.get("RECON_FLAKE_DUMP")
+    if dump:
+        path = os.path.join(dump, f"flake_{os.getpid()}_{k}.npz")
+        np.savez(path, bp=bp, bg=bg, again=again, ref=ref, world64=world64, origin=np.asarray(grid.origin),
+                 spacing=grid.spacing, threads=torch.get_num_threads(), config=torch.__config__.show(),
+                 parallel=torch.__config__.parallel_info())
+        out += f"; dumped to {path}"
+    return out
 
 
 def test_soft_field_really_is_low_contrast():
