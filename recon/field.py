@@ -289,9 +289,13 @@ class TorusField(Field):
         self._c = torch.tensor(self.center, dtype=torch.float32)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
+        # Lengths by vector_norm, as in the other built-in fields, never torch.sqrt: on CPU
+        # torch's float32 sqrt runs through MKL's VML in 2048-element pieces across
+        # threads, and in rare runs under load the second thread's pieces came back with
+        # 2^-12 relative error (the extraction flake of issue 2; docs/EXTRACTION.md).
         p = points - self._c.to(points.device)
-        ring = torch.sqrt(p[:, 0] ** 2 + p[:, 2] ** 2) - self.major
-        return torch.sqrt(ring**2 + p[:, 1] ** 2) - self.minor
+        ring = torch.linalg.vector_norm(p[:, [0, 2]], dim=1) - self.major
+        return torch.linalg.vector_norm(torch.stack([ring, p[:, 1]], 1), dim=1) - self.minor
 
 
 class CapsulesField(Field):

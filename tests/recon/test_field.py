@@ -45,6 +45,36 @@ def test_sphere_box_torus_capsules_analytic_values():
     np.testing.assert_allclose(evaluate(caps, q), [0.2, 0.1, 0.0], atol=1e-6)
 
 
+def _torus64(p, major, minor):
+    ring = np.sqrt(p[:, 0] ** 2 + p[:, 2] ** 2) - major
+    return np.sqrt(ring**2 + p[:, 1] ** 2) - minor
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_builtin_fields_are_float32_accurate_on_large_batches(threads):
+    """Batches large enough for torch to split an op across threads agree with float64
+    numpy to float32 rounding in every part (the torus flaked when one thread's part of
+    a float32 torch.sqrt came back with 2^-12 relative error)."""
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-0.6, 0.6, (70_000, 3)).astype(np.float32)
+    p64 = pts.astype(np.float64)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        cases = [
+            (TorusField(major=0.3, minor=0.08), _torus64(p64, 0.3, 0.08)),
+            (SphereField(radius=0.45), np.linalg.norm(p64, axis=1) - 0.45),
+            (CapsulesField(np.array([[[0.0, -0.4, 0.0], [0.0, 0.4, 0.0]]]), np.array([0.1])),
+             np.hypot(p64[:, 0], p64[:, 2]) * (np.abs(p64[:, 1]) <= 0.4)
+             + np.linalg.norm(p64 - np.clip(p64 * [0, 1, 0], -0.4, 0.4), axis=1) * (np.abs(p64[:, 1]) > 0.4) - 0.1),
+        ]
+        for field, ref in cases:
+            got = evaluate(field, pts, chunk_size=1 << 16)
+            assert np.abs(got - ref).max() < 1e-6, type(field).__name__
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_soft_occupancy_is_half_at_the_surface_and_inside_above():
     soft = SoftOccupancyField(SphereField(radius=0.5), width=0.1)
     assert soft.kind is FieldKind.OCCUPANCY and soft.level == 0.5 and soft.inside_above
