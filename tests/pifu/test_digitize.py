@@ -135,11 +135,11 @@ def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
     assert m.chamfer_cm < CHAMFER_BOUND_CM, m.chamfer_cm
 
 
-#: The shipped model (calibrated level 0.8) measured 3.84 cm on the shipped example at
+#: The shipped model (calibrated level 0.7) measured 3.64 cm on the shipped example at
 #: 128^3 (docs/PIFU.md); the bound leaves room for floating-point differences between
 #: machines. A wrong frame (a flipped or misplaced camera), broken weights or a lost
-#: calibration (8.55 cm at level 0.5) land above it.
-CHAMFER_BOUND_CM = 5.0
+#: calibration (5.77 cm at level 0.5) land above it.
+CHAMFER_BOUND_CM = 4.5
 
 
 def test_cli_rejects_bad_input_with_a_message(tmp_path, tiny_model_file, capsys):
