@@ -113,16 +113,11 @@ def occupancy_samples(scan_dir: Path, cfg: SamplingConfig) -> dict[str, np.ndarr
     import igl
     import trimesh
 
-    from recon.io import read_mesh
-
-    scan_dir = Path(scan_dir)
-    path = scan_dir / "cache" / f"pifu_samples_{cfg.cache_key()}.npz"
-    if path.is_file():
-        with np.load(path) as z:
-            return {k: z[k] for k in z.files}
-    mesh = read_mesh(scan_dir / "scan.ply")
-    V, F = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
-    rng = np.random.default_rng([cfg.sample_seed, int(hashlib.sha1(scan_dir.name.encode()).hexdigest()[:8], 16)])
+    path = Path(scan_dir) / "cache" / f"pifu_samples_{cfg.cache_key()}.npz"
+    cached = _read_cache(path)
+    if cached is not None:
+        return cached
+    mesh, V, F, rng = _scan_for_sampling(Path(scan_dir), cfg.sample_seed)
     lo, hi = mesh.bounds
     center, extent = (lo + hi) / 2, float((hi - lo).max())
     surface = []
@@ -153,21 +148,33 @@ def hull_samples(scan_dir: Path, cfg: SamplingConfig) -> dict[str, np.ndarray]:
     image leaves depth open. A separate cache, so PIFu's samples keep their key."""
     import igl
 
-    from recon.io import read_mesh
-
-    scan_dir = Path(scan_dir)
-    path = scan_dir / "cache" / f"pifu_hull_{cfg.hull_cache_key()}.npz"
-    if path.is_file():
-        with np.load(path) as z:
-            return {k: z[k] for k in z.files}
-    mesh = read_mesh(scan_dir / "scan.ply")
-    V, F = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
-    rng = np.random.default_rng([cfg.sample_seed, int(hashlib.sha1(scan_dir.name.encode()).hexdigest()[:8], 16), 1])
+    path = Path(scan_dir) / "cache" / f"pifu_hull_{cfg.hull_cache_key()}.npz"
+    cached = _read_cache(path)
+    if cached is not None:
+        return cached
+    mesh, V, F, rng = _scan_for_sampling(Path(scan_dir), cfg.sample_seed, stream=1)
     lo, hi = mesh.bounds[0] - cfg.hull_pad_m, mesh.bounds[1] + cfg.hull_pad_m
     pts = rng.uniform(lo, hi, (cfg.cache_points // 2, 3))
     out = {"points": pts.astype(np.float32), "inside": igl.fast_winding_number(V, F, pts) > 0.5}
     _write_cache(path, out)
     return out
+
+
+def _scan_for_sampling(scan_dir: Path, seed: int, stream: int | None = None):
+    """The scan's mesh, its vertices (V, 3) float64 and faces (F, 3) int64, and a random
+    generator of (seed, scan name[, stream]): each cached set draws from its own stream."""
+    from recon.io import read_mesh
+
+    mesh = read_mesh(scan_dir / "scan.ply")
+    key = [seed, int(hashlib.sha1(scan_dir.name.encode()).hexdigest()[:8], 16)] + ([] if stream is None else [stream])
+    return mesh, np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), np.random.default_rng(key)
+
+
+def _read_cache(path: Path) -> dict[str, np.ndarray] | None:
+    if not path.is_file():
+        return None
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
 
 
 def _write_cache(path: Path, arrays: dict[str, np.ndarray]) -> None:
