@@ -108,8 +108,8 @@ def test_dataset_items_agree_with_their_images_under_every_augmentation(tiny_set
 
 def test_hull_share_lies_in_the_silhouette_with_true_labels(tiny_set):
     """The hull share: points inside the view's silhouette (cropped, zoomed, maybe
-    mirrored), labelled by the winding number, at most the asked share of candidates;
-    a zero share leaves PIFu's items exactly as they were."""
+    mirrored), labelled by the winding number; a zero share leaves PIFu's items exactly
+    as they were."""
     import igl
 
     from pifu.data import AugmentConfig, SamplingConfig, SingleImageDataset

@@ -113,10 +113,10 @@ def _diagnose(field, grid, seen, samples) -> str:
 
 
 def _batch_error_pattern(field, grid, bp, bg, again, k) -> str:
-    """What kind of error a wrongly evaluated batch carries: against a float64 evaluation
-    of the same points, is it float32 rounding, coordinates rounded to float16, a shift
-    of the points (grid origin), or noise of fp16-like size? Dumps the batch to
-    ``$RECON_FLAKE_DUMP`` (a folder) when that is set."""
+    """What kind of error a wrongly evaluated batch carries, against a float64 evaluation
+    of the same points: its size, that of a re-evaluation, and its distance from an
+    evaluation at float16-rounded coordinates. Dumps the batch to ``$RECON_FLAKE_DUMP``
+    (a folder) when that is set, for offline analysis (docs/EXTRACTION.md)."""
     import os
 
     world64 = np.asarray(grid.origin) + (bp - 1).astype(np.float64) * grid.spacing

@@ -64,9 +64,9 @@ def test_builtin_fields_are_float32_accurate_on_large_batches(threads):
         cases = [
             (TorusField(major=0.3, minor=0.08), _torus64(p64, 0.3, 0.08)),
             (SphereField(radius=0.45), np.linalg.norm(p64, axis=1) - 0.45),
+            # distance to the nearest point of the segment (0, [-0.4, 0.4], 0), less the radius
             (CapsulesField(np.array([[[0.0, -0.4, 0.0], [0.0, 0.4, 0.0]]]), np.array([0.1])),
-             np.hypot(p64[:, 0], p64[:, 2]) * (np.abs(p64[:, 1]) <= 0.4)
-             + np.linalg.norm(p64 - np.clip(p64 * [0, 1, 0], -0.4, 0.4), axis=1) * (np.abs(p64[:, 1]) > 0.4) - 0.1),
+             np.linalg.norm(p64 - np.clip(p64 * [0, 1, 0], -0.4, 0.4), axis=1) - 0.1),
         ]
         for field, ref in cases:
             got = evaluate(field, pts, chunk_size=1 << 16)
