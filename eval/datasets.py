@@ -14,7 +14,11 @@ Single-image set layout (one folder per scan; one folder per view)::
         camera_<R>.json        the orthographic camera (recon.camera JSON form)
         view.json              yaw, pitch, lighting, background; written last
 
-for every resolution ``R`` (512 and 1024 by default). A view folder is assembled
+for every resolution ``R`` (512 and 1024 by default). The turntable cameras look at the
+subject's centre (:func:`subject_centre`): horizontally the median of its surface,
+vertically the middle of its box; an orthographic view has no absolute depth, so that
+point is the depth convention a single-image method learns and is evaluated in
+(``pifu.frame``). A view folder is assembled
 under a temporary name and renamed when complete, so a half-written view never looks
 finished; finished views are skipped when a run is resumed.
 """
@@ -28,7 +32,7 @@ import tempfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Literal, Sequence
 
 import numpy as np
 
@@ -38,6 +42,8 @@ from recon.parallel import worker_context
 from recon.render import Lighting, Renderer, normal_to_image
 
 __all__ = [
+    "subject_centre",
+    "turntable_size",
     "SingleImageSetConfig",
     "render_views",
     "write_single_image_set",
@@ -55,7 +61,15 @@ class SingleImageSetConfig:
     yaw_step_deg: float = field(default=10.0, metadata={"help": "one view every this many degrees of yaw"})
     pitches_deg: tuple[float, ...] = field(default=(0.0,), metadata={"help": "camera pitch angles (degrees)"})
     resolutions: tuple[int, ...] = field(default=(512, 1024), metadata={"help": "image sizes to render"})
-    margin: float = field(default=1.1, metadata={"help": "view size = margin x the scan's largest extent"})
+    margin: float = field(
+        default=1.1, metadata={"help": "view size = margin x the subject's extent about the look-at point"}
+    )
+    look_at: Literal["subject", "box"] = field(
+        default="subject",
+        metadata={"help": "what the cameras look at, which is the depth convention of the set: the subject's centre "
+                          "(surface median; eval.datasets.subject_centre) or the scan's bounding-box centre (sets "
+                          "written before 2026-12-15)"},
+    )
     textured_background_fraction: float = field(
         default=0.5, metadata={"help": "fraction of views with a procedural textured background"}
     )
@@ -71,12 +85,42 @@ class SingleImageSetConfig:
             raise InputError(f"pitches_deg: expected pitches within [-60, 60], got {list(self.pitches_deg)}")
         if not self.margin > 0:
             raise InputError(f"margin: expected a positive factor (1.1 leaves 5% around the subject), got {self.margin}")
+        if self.look_at not in ("subject", "box"):
+            raise InputError(f"look_at: expected 'subject' or 'box', got {self.look_at!r}")
         if self.workers < 1:
             raise InputError(f"workers: expected at least 1, got {self.workers}")
 
     def views(self) -> list[tuple[float, float]]:
         yaws = np.arange(0.0, 360.0 - 1e-9, self.yaw_step_deg)
         return [(float(y), float(p)) for p in self.pitches_deg for y in yaws]
+
+
+def subject_centre(mesh, samples: int = 20_000) -> np.ndarray:
+    """The point (3,) world metres the turntable cameras look at: per horizontal axis
+    (x, z) the median of ``samples`` area-uniform surface points (seeded, so the same
+    for every run), and the middle of the bounding box in y (up).
+
+    Why not the box centre: a stride, an arm reaching forward or a skirt moves a
+    person's box centre away from the torso, in the depth a single front image cannot
+    see. Over the 96 held-out benchmark views, the surface's median depth lay 5.4 cm
+    (std) and up to 21 cm from the box centre's (docs/PIFU.md). The surface median
+    stays with the torso, which the image does show. (PIFu centres its scans on their
+    vertex median.)"""
+    import trimesh
+
+    pts, _ = trimesh.sample.sample_surface(mesh, samples, seed=0)
+    lo, hi = mesh.bounds
+    return np.array([np.median(pts[:, 0]), (lo[1] + hi[1]) / 2, np.median(pts[:, 2])])
+
+
+def turntable_size(mesh, centre: np.ndarray, margin: float) -> float:
+    """The orthographic image side (m) that frames the subject from every yaw about
+    ``centre``: ``margin`` x the larger of its height and twice its farthest
+    horizontal box extent from the centre (for the box centre: its largest side)."""
+    lo, hi = mesh.bounds
+    c = np.asarray(centre, np.float64)
+    half = np.maximum(hi - c, c - lo)
+    return margin * float(max(hi[1] - lo[1], 2 * half[0], 2 * half[2]))
 
 
 def view_name(yaw: float, pitch: float) -> str:
@@ -142,9 +186,8 @@ def render_views(mesh, views: Sequence[tuple[int, float, float]], cfg: SingleIma
     mapping file names to arrays or JSON-able dicts. Deterministic in ``rng_seed`` and
     the view's index (so a resumed run renders a view exactly as a full run would)."""
     renderer = Renderer(mesh)
-    lo, hi = mesh.bounds
-    center = (lo + hi) / 2
-    size = cfg.margin * float((hi - lo).max())
+    center = subject_centre(mesh) if cfg.look_at == "subject" else mesh.bounds.mean(0)
+    size = turntable_size(mesh, center, cfg.margin)
     for k, yaw, pitch in views:
         rng = np.random.default_rng([*rng_seed, k])
         light = Lighting.random(rng, use_sh=bool(rng.random() < 0.5))
@@ -166,6 +209,7 @@ def render_views(mesh, views: Sequence[tuple[int, float, float]], cfg: SingleIma
         files["view.json"] = {
             "yaw_deg": yaw,
             "pitch_deg": pitch,
+            "look_at_m": center.tolist(),
             "lighting": {
                 "ambient": light.ambient.tolist(),
                 "directions": light.directions.tolist(),

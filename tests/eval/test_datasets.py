@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from eval.datasets import SingleImageSetConfig, view_name, write_single_image_set
+from eval.datasets import SingleImageSetConfig, subject_centre, turntable_size, view_name, write_single_image_set
 from recon.camera import camera_from_dict
 from recon.errors import InputError
 
@@ -63,6 +63,37 @@ def test_single_image_set_end_to_end(tmp_path, scan_dirs):
     scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
     dist = scene.compute_distance(o3d.core.Tensor(X.astype(np.float32))).numpy()
     assert dist.max() < 2e-4  # 0.1 mm depth quantisation
+    # the camera looks at the subject's centre, written beside it
+    look_at = np.array(json.loads((view / "view.json").read_text())["look_at_m"])
+    np.testing.assert_allclose(look_at, subject_centre(mesh))
+    uv, z = cam.project(look_at[None])
+    np.testing.assert_allclose(uv[0], [32.0, 32.0], atol=1e-9)
+    assert z[0] == pytest.approx(cam.width / cam.scale)  # where pifu.frame puts the centre plane
+
+
+def test_subject_centre_stays_with_the_body_when_a_limb_reaches_out():
+    """A torso (box) with a thin rod reaching 0.6 m forward: the box centre moves 0.3 m
+    towards the rod; the surface median hardly moves, and the turntable image still
+    frames the whole subject from every yaw."""
+    from eval.datasets import subject_coverage
+    from recon.camera import OrthographicCamera
+
+    torso = trimesh.creation.box((0.5, 1.6, 0.3))
+    rod = trimesh.creation.box((0.05, 0.05, 0.6))
+    rod.apply_translation([0.1, 0.3, 0.15 + 0.3])
+    body = trimesh.util.concatenate([torso, rod])
+    body.apply_translation([0.2, 0.9, -0.1])
+    lo, hi = body.bounds
+    c = subject_centre(body)
+    assert abs((lo[2] + hi[2]) / 2 - (-0.1)) > 0.29  # the box centre follows the rod
+    assert abs(c[2] - (-0.1)) < 0.03 and abs(c[0] - 0.2) < 0.02  # the median stays with the torso
+    assert c[1] == pytest.approx((lo[1] + hi[1]) / 2)
+    size = turntable_size(body, c, 1.1)
+    for yaw in range(0, 360, 30):
+        cam = OrthographicCamera.turntable(c, size, float(yaw), 64)
+        assert subject_coverage(cam, body.vertices) == 1.0
+    # about the box centre the size is the old one: margin x the largest side
+    assert turntable_size(torso, np.zeros(3), 1.1) == pytest.approx(1.1 * 1.6)
 
 
 def test_resume_skips_finished_views_and_ignores_half_written(tmp_path, scan_dirs):
