@@ -24,7 +24,9 @@ __all__ = [
     "CONFIG_FORMAT",
 ]
 
-CONFIG_FORMAT = "recon-pifu-config/1"
+CONFIG_FORMAT = "recon-pifu-config/2"
+#: Older formats this code reads, with the values that reproduce their models.
+_UPGRADES = {"recon-pifu-config/1": {"depth_maps": False, "depth_gap_unit": 0.02}}
 
 
 @dataclass
@@ -91,6 +93,17 @@ class PifuConfig:
         metadata={"help": "0: the head sees the raw depth (PIFu); K > 0: also sin/cos of it at K octaves, which "
                           "lets a small head learn sharp depth profiles in far fewer steps"},
     )
+    depth_maps: bool = field(
+        default=False,
+        metadata={"help": "also predict the subject's front and back depth maps from every stack (supervised densely "
+                          "in training) and give the head each point's depth gap to both: depth the occupancy loss "
+                          "alone teaches slowly (PIFu: off)"},
+    )
+    depth_gap_unit: float = field(
+        default=0.02,
+        metadata={"help": "normalised depth that makes one unit of the head's depth-gap inputs (0.02: about 2 cm "
+                          "on a 1.7 m subject framed with margin 1.1)"},
+    )
     margin: float = field(
         default=1.1,
         metadata={"help": "crop size = margin x the subject's larger mask side (as the synthetic views are framed)"},
@@ -103,6 +116,8 @@ class PifuConfig:
             )
         if not 0 <= self.depth_frequencies <= 16:
             raise InputError(f"depth_frequencies: expected 0 to 16 octaves, got {self.depth_frequencies}")
+        if not self.depth_gap_unit > 0:
+            raise InputError(f"depth_gap_unit: expected a positive normalised depth, got {self.depth_gap_unit}")
         if not self.margin >= 1.0:
             raise InputError(f"margin: expected a factor >= 1 around the subject, got {self.margin}")
         self.encoder.validate()
@@ -110,8 +125,9 @@ class PifuConfig:
 
     @property
     def feature_dim(self) -> int:
-        """Input width of the head: image features, the depth and its sin/cos encoding."""
-        return self.encoder.channels + 1 + 2 * self.depth_frequencies
+        """Input width of the head: image features, the depth and its sin/cos encoding,
+        and the gaps to the predicted front and back depths (``depth_maps``)."""
+        return self.encoder.channels + 1 + 2 * self.depth_frequencies + (2 if self.depth_maps else 0)
 
 
 def _small() -> PifuConfig:
@@ -121,14 +137,20 @@ def _small() -> PifuConfig:
         encoder=EncoderConfig(stacks=2, depth=2, channels=64, stem_channels=32, downsample=4, groups=8),
         head=HeadConfig(hidden=(256, 128, 64), skip_layers=(1, 2)),
         depth_frequencies=6,
+        depth_maps=True,
     )
 
 
-NAMED_CONFIGS = {"paper": PifuConfig, "small": _small}
+def _small_pifu() -> PifuConfig:
+    return dataclasses.replace(_small(), name="small-pifu", depth_maps=False)
+
+
+NAMED_CONFIGS = {"paper": PifuConfig, "small": _small, "small-pifu": _small_pifu}
 
 
 def named_config(name: str) -> PifuConfig:
-    """``"paper"`` (PIFu's size, about 15.6 M parameters) or ``"small"`` (trains on a CPU)."""
+    """``"paper"`` (PIFu's size, about 15.6 M parameters), ``"small"`` (trains on a CPU;
+    with depth maps) or ``"small-pifu"`` (the small one without them, as PIFu)."""
     if name not in NAMED_CONFIGS:
         raise InputError(f"config: expected one of {sorted(NAMED_CONFIGS)}, got {name!r}")
     cfg = NAMED_CONFIGS[name]()
@@ -166,10 +188,10 @@ def _build(cls: type, data: Any, where: str):
 
 def config_from_dict(data: dict, where: str = "config") -> PifuConfig:
     """The inverse of :func:`config_to_dict`; refuses a config of another format or shape."""
-    if not isinstance(data, dict) or data.get("format") != CONFIG_FORMAT:
-        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+    found = data.get("format") if isinstance(data, dict) else type(data).__name__
+    if found != CONFIG_FORMAT and found not in _UPGRADES:
         raise InputError(f"{where}: expected format {CONFIG_FORMAT!r}, found {found!r}")
-    data = {k: v for k, v in data.items() if k != "format"}
+    data = {**_UPGRADES.get(found, {}), **{k: v for k, v in data.items() if k != "format"}}
     cfg = _build(PifuConfig, data, where)
     cfg.validate()
     return cfg

@@ -13,7 +13,9 @@ depth open and PIFu's sampling (surface and view-cube points) supervises little.
 and yields, per view: the cropped, augmented image the network sees and points in
 that view's normalised coordinates with their labels, balanced half inside, half
 outside. Every random choice comes from ``(seed, epoch, index)``, so a run and its
-resumption see the same data.
+resumption see the same data. With ``depth_map_size`` it also yields the view's true
+front and back depth maps at that resolution (:func:`depth_maps`), the targets of
+the model's depth maps (``PifuConfig.depth_maps``).
 """
 
 from __future__ import annotations
@@ -32,8 +34,8 @@ from recon.errors import InputError
 from .frame import ViewFrame
 from .image import crop_square, subject_box, to_network_input
 
-__all__ = ["SamplingConfig", "AugmentConfig", "occupancy_samples", "hull_samples", "list_views", "SingleImageDataset",
-           "ViewRecord"]
+__all__ = ["SamplingConfig", "AugmentConfig", "occupancy_samples", "hull_samples", "depth_maps", "list_views",
+           "SingleImageDataset", "ViewRecord"]
 
 
 @dataclass
@@ -160,6 +162,41 @@ def hull_samples(scan_dir: Path, cfg: SamplingConfig) -> dict[str, np.ndarray]:
     return out
 
 
+def depth_maps(scene, frame: ViewFrame, size: int) -> np.ndarray:
+    """The true front and back depth maps (2, size, size) float32 of a scan seen in
+    ``frame``: the normalised z of the first and of the last surface along the ray
+    through each pixel centre of a ``size``² grid over the frame's image (so also a
+    cropped or mirrored one), NaN where the ray misses the scan inside the view cube.
+    ``scene``: an ``open3d.t.geometry.RaycastingScene`` of the scan in world metres."""
+    import open3d as o3d
+
+    c = (np.arange(size) + 0.5) * (2.0 / size) - 1
+    yy, xx = np.meshgrid(c, c, indexing="ij")
+    grid = np.stack([xx.ravel(), yy.ravel(), np.full(xx.size, -1.0)], 1)
+    start = frame.camera_to_world(frame.normalized_to_camera(grid))
+    grid[:, 2] = 1.0
+    end = frame.camera_to_world(frame.normalized_to_camera(grid))
+    forward = frame.R[2] / np.linalg.norm(frame.R[2])  # the camera's z axis in the world
+    length = 2.0 * frame.metres_per_unit  # the view cube's depth (m)
+    rays = np.concatenate([np.concatenate([start, np.broadcast_to(forward, start.shape)], 1),
+                           np.concatenate([end, np.broadcast_to(-forward, end.shape)], 1)]).astype(np.float32)
+    t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64).reshape(2, -1)
+    hit = t[0] <= length
+    out = np.full((2, size * size), np.nan)
+    out[0, hit] = -1 + t[0, hit] / frame.metres_per_unit
+    out[1, hit] = 1 - t[1, hit] / frame.metres_per_unit
+    return out.reshape(2, size, size).astype(np.float32)
+
+
+def _raycasting_scene(mesh):
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    return scene
+
+
 def _scan_for_sampling(scan_dir: Path, seed: int, stream: int | None = None):
     """The scan's mesh, its vertices (V, 3) float64 and faces (F, 3) int64, and a random
     generator of (seed, scan name[, stream]): each cached set draws from its own stream."""
@@ -273,16 +310,20 @@ class SingleImageDataset:
 
     ``item(i, epoch)`` returns ``image`` (3, S, S) float32 in [-1, 1] (masked),
     ``points`` (N, 3) float32 normalised view coordinates, ``labels`` (N,) float32,
-    and ``frame`` (the :class:`ViewFrame`, for tests and visualisation)."""
+    ``metres_per_unit`` (the item's normalised unit in metres), ``frame`` (the
+    :class:`ViewFrame`, for tests and visualisation) and, with ``depth_map_size``,
+    ``depth`` (2, D, D) float32, the true front/back depth maps (NaN off the scan)."""
 
     def __init__(self, root: Path, image_size: int, margin: float, sampling: SamplingConfig,
                  augment: AugmentConfig | None = None, *, scans: list[str] | None = None, seed: int = 0,
-                 preload: bool = True) -> None:
+                 preload: bool = True, depth_map_size: int = 0) -> None:
         sampling.validate()
         self.views = list_views(root, image_size, scans)
         self.image_size, self.margin = int(image_size), float(margin)
         self.sampling, self.augment = sampling, augment or AugmentConfig.none()
         self.seed, self.epoch = int(seed), 0
+        self.depth_map_size = int(depth_map_size)
+        self._scenes: dict[Path, object] = {}
         self._samples: dict[Path, dict] = {}
         self._hull: dict[Path, dict] = {}
         self._images: dict[int, tuple] = {}
@@ -307,6 +348,14 @@ class SingleImageDataset:
         if scan_dir not in self._hull:
             self._hull[scan_dir] = hull_samples(scan_dir, self.sampling)
         return self._hull[scan_dir]
+
+    def scene(self, scan_dir: Path):
+        """The scan's raycasting scene (for :func:`depth_maps`), built once."""
+        if scan_dir not in self._scenes:
+            from recon.io import read_mesh
+
+            self._scenes[scan_dir] = _raycasting_scene(read_mesh(scan_dir / "scan.ply"))
+        return self._scenes[scan_dir]
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -357,13 +406,18 @@ class SingleImageDataset:
         if aug.flip and rng.random() < 0.5:
             rgb, m_in, m = rgb[:, ::-1], m_in[:, ::-1], m[:, ::-1]
             frame = frame.flipped()
-        points, labels = self._points(self.views[i].scan_dir, frame, m, rng)
-        return {
+        scan_dir = self.views[i].scan_dir
+        points, labels = self._points(scan_dir, frame, m, rng)
+        item = {
             "image": to_network_input(np.clip(rgb, 0, 1), m_in),
             "points": torch.from_numpy(points.astype(np.float32)),
             "labels": torch.from_numpy(labels.astype(np.float32)),
+            "metres_per_unit": frame.metres_per_unit,
             "frame": frame,
         }
+        if self.depth_map_size:
+            item["depth"] = torch.from_numpy(depth_maps(self.scene(scan_dir), frame, self.depth_map_size))
+        return item
 
     def _points(self, scan_dir: Path, frame: ViewFrame, silhouette: np.ndarray, rng: np.random.Generator):
         """``silhouette`` (S, S) bool: the true mask of the image as the network sees it

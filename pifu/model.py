@@ -6,6 +6,13 @@ Query points are given in *normalised view coordinates* (see :mod:`pifu.frame`):
 ``z`` the depth from the subject's centre plane in the same units. The head sees
 ``[feature(x, y), z]`` (optionally with sin/cos of z at ``depth_frequencies``
 octaves) and returns the occupancy probability.
+
+With ``depth_maps`` the encoder also predicts, per stack, the subject's front and
+back depth maps (normalised z of the first and last surface along each pixel's ray),
+supervised densely in training, and the head also sees the point's gaps to both,
+``(z - front) / u`` and ``(back - z) / u`` (``u = depth_gap_unit``): positive
+between the two surfaces. A pixel's depth is one regression target per pixel there,
+where the occupancy loss teaches it only through the few points that fall on it.
 """
 
 from __future__ import annotations
@@ -19,7 +26,8 @@ from torch import nn
 from .config import HeadConfig, PifuConfig
 from .hourglass import HourglassEncoder
 
-__all__ = ["OccupancyHead", "PixelAlignedIF", "sample_pixel_features", "build_model", "count_parameters"]
+__all__ = ["OccupancyHead", "DepthMapHead", "PixelAlignedIF", "sample_pixel_features", "build_model", "count_parameters",
+           "load_without_depth_maps"]
 
 
 def sample_pixel_features(maps: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
@@ -58,6 +66,27 @@ class OccupancyHead(nn.Module):
         return logits if return_logits else torch.sigmoid(logits)
 
 
+class DepthMapHead(nn.Module):
+    """Front and back depth maps (B, 2, h, w), normalised z, from a stack's features
+    (B, C, h, w): a 3×3 convolution and a 1×1 one."""
+
+    #: Initial depths (normalised) of the front and back surfaces: about ±7 cm on a
+    #: 1.7 m subject, so an untrained head already says "a body about the centre plane".
+    INITIAL_DEPTH = (-0.08, 0.08)
+
+    def __init__(self, channels: int, groups: int) -> None:
+        super().__init__()
+        mid = channels // 2
+        self.hidden = nn.Sequential(nn.Conv2d(channels, mid, 3, padding=1), nn.GroupNorm(groups, mid), nn.ReLU(True))
+        self.out = nn.Conv2d(mid, 2, 1)
+        nn.init.zeros_(self.out.weight)
+        with torch.no_grad():
+            self.out.bias.copy_(torch.tensor(self.INITIAL_DEPTH))
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        return self.out(self.hidden(feat))
+
+
 class PixelAlignedIF(nn.Module):
     """PIFu: ``f(F(x_img), z) = occupancy``, one head shared by every stack's features."""
 
@@ -67,22 +96,44 @@ class PixelAlignedIF(nn.Module):
         self.cfg = cfg
         self.encoder = HourglassEncoder(cfg.encoder)
         self.head = OccupancyHead(cfg.feature_dim, cfg.head)
+        self.depth_head = DepthMapHead(cfg.encoder.channels, cfg.encoder.groups) if cfg.depth_maps else None
 
     def encode(self, images: torch.Tensor) -> list[torch.Tensor]:
-        """images (B, 3, S, S) in [-1, 1], S = ``cfg.image_size`` → per-stack maps."""
+        """images (B, 3, S, S) in [-1, 1], S = ``cfg.image_size`` → per-stack maps
+        (B, C, h, w), or (B, C + 2, h, w) with ``depth_maps``: the features, then the
+        front and back depth maps (:meth:`depth_maps`)."""
         s = self.cfg.image_size
         if images.ndim != 4 or images.shape[1:] != (3, s, s):
             raise ValueError(f"images: expected shape (B, 3, {s}, {s}), got {tuple(images.shape)}")
-        return self.encoder(images)
+        maps = self.encoder(images)
+        if self.depth_head is not None:
+            maps = [torch.cat([m, self.depth_head(m)], 1) for m in maps]
+        return maps
+
+    def depth_maps(self, maps: list[torch.Tensor]) -> list[torch.Tensor]:
+        """The per-stack front/back depth maps (B, 2, h, w) within :meth:`encode`'s maps
+        (an empty list without ``depth_maps``)."""
+        c = self.cfg.encoder.channels
+        return [m[:, c:] for m in maps] if self.depth_head is not None else []
 
     def query(self, maps: list[torch.Tensor], points: torch.Tensor, *, all_stacks: bool = False, logits: bool = False):
         """Occupancy at normalised view points (B, N, 3): (B, N) from the last stack, or
         a list over stacks with ``all_stacks`` (intermediate supervision)."""
         if points.ndim != 3 or points.shape[-1] != 3:
             raise ValueError(f"points: expected shape (B, N, 3), got {tuple(points.shape)}")
-        z = self.depth_features(points[..., 2].to(maps[0].dtype))
+        zn = points[..., 2].to(maps[0].dtype)
+        z = self.depth_features(zn)
         chosen = maps if all_stacks else maps[-1:]
-        out = [self.head(torch.cat([sample_pixel_features(m, points[..., :2]), z], 1), logits) for m in chosen]
+        out = []
+        for m in chosen:
+            f = sample_pixel_features(m, points[..., :2])
+            if self.depth_head is not None:
+                c, u = self.cfg.encoder.channels, self.cfg.depth_gap_unit
+                front, back = f[:, c], f[:, c + 1]
+                f = torch.cat([f[:, :c], z, ((zn - front) / u)[:, None], ((back - zn) / u)[:, None]], 1)
+            else:
+                f = torch.cat([f, z], 1)
+            out.append(self.head(f, logits))
         return out if all_stacks else out[0]
 
     def depth_features(self, z: torch.Tensor) -> torch.Tensor:
@@ -94,9 +145,36 @@ class PixelAlignedIF(nn.Module):
         a = z.unsqueeze(1) * f[None, :, None]
         return torch.cat([z.unsqueeze(1), torch.sin(a), torch.cos(a)], 1)
 
-    def forward(self, images: torch.Tensor, points: torch.Tensor) -> list[torch.Tensor]:
-        """Training forward: per-stack occupancy logits (B, N)."""
-        return self.query(self.encode(images), points, all_stacks=True, logits=True)
+    def forward(self, images: torch.Tensor, points: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Training forward: per-stack occupancy logits (B, N) and per-stack depth maps
+        (B, 2, h, w) (empty without ``depth_maps``)."""
+        maps = self.encode(images)
+        return self.query(maps, points, all_stacks=True, logits=True), self.depth_maps(maps)
+
+
+def load_without_depth_maps(model: PixelAlignedIF, state: dict[str, torch.Tensor]) -> None:
+    """Start a ``depth_maps`` model from the weights ``state`` of the same config without
+    them: every tensor is copied, the head's new depth-gap inputs (the last two columns
+    of each layer that sees the input) start at zero weight, and the depth head keeps
+    its initialisation, so the model starts as the one it grew from."""
+    own = model.state_dict()
+    if model.depth_head is None:
+        raise ValueError("load_without_depth_maps: the model has no depth maps to grow into")
+    extra = sorted(set(state) - set(own))
+    missing = sorted(k for k in set(own) - set(state) if not k.startswith("depth_head."))
+    if extra or missing:
+        raise ValueError(f"load_without_depth_maps: weights do not match (unexpected {extra[:3]}, missing {missing[:3]})")
+    with torch.no_grad():
+        for k, v in state.items():
+            dst = own[k]
+            if dst.shape == v.shape:
+                dst.copy_(v)
+            elif k.startswith("head.hidden.") and k.endswith(".weight") and dst.shape[0] == v.shape[0] \
+                    and dst.shape[1] == v.shape[1] + 2 and dst.shape[2:] == v.shape[2:]:
+                dst.zero_()
+                dst[:, : v.shape[1]] = v
+            else:
+                raise ValueError(f"load_without_depth_maps: {k} has shape {tuple(v.shape)}, expected {tuple(dst.shape)}")
 
 
 def build_model(cfg: PifuConfig) -> PixelAlignedIF:

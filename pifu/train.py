@@ -14,6 +14,7 @@ command under ``torchrun`` (DDP; gloo on CPU, NCCL on CUDA), e.g.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -32,9 +33,9 @@ from .checkpoint import load_training_state, save_model, save_training_state
 from .config import config_to_dict, named_config
 from .data import SingleImageDataset
 from .train_config import TrainConfig
-from .model import build_model, count_parameters
+from .model import build_model, count_parameters, load_without_depth_maps
 
-__all__ = ["TrainConfig", "train", "occupancy_loss", "binary_scores", "main"]
+__all__ = ["TrainConfig", "train", "occupancy_loss", "depth_map_loss", "binary_scores", "main"]
 
 
 def occupancy_loss(logits: list[torch.Tensor], labels: torch.Tensor, kind: str) -> torch.Tensor:
@@ -53,6 +54,17 @@ def occupancy_loss(logits: list[torch.Tensor], labels: torch.Tensor, kind: str) 
     return total / len(logits)
 
 
+def depth_map_loss(pred: list[torch.Tensor], target: torch.Tensor, unit: float) -> torch.Tensor:
+    """Mean over stacks of the L1 error of the front/back depth maps (B, 2, h, w), in
+    units of ``unit`` (the head's depth-gap unit), over the pixels whose ray meets the
+    scan (``target`` is NaN elsewhere)."""
+    valid = torch.isfinite(target)
+    if not valid.any():
+        return target.new_zeros(())
+    t = target[valid]
+    return sum((p.float()[valid] - t).abs().mean() for p in pred) / (len(pred) * unit)
+
+
 def binary_scores(pred_inside: torch.Tensor, inside: torch.Tensor) -> dict[str, float]:
     """IoU, precision and recall of predicted vs true inside labels (bool tensors)."""
     tp = (pred_inside & inside).sum().item()
@@ -66,11 +78,11 @@ def binary_scores(pred_inside: torch.Tensor, inside: torch.Tensor) -> dict[str, 
 
 
 def _collate(items: list[dict]) -> dict:
-    return {
-        "image": torch.stack([it["image"] for it in items]),
-        "points": torch.stack([it["points"] for it in items]),
-        "labels": torch.stack([it["labels"] for it in items]),
-    }
+    out = {k: torch.stack([it[k] for it in items]) for k in ("image", "points", "labels")}
+    out["metres_per_unit"] = torch.tensor([it["metres_per_unit"] for it in items], dtype=torch.float64)
+    if "depth" in items[0]:
+        out["depth"] = torch.stack([it["depth"] for it in items])
+    return out
 
 
 class _Items(torch.utils.data.Dataset):
@@ -107,18 +119,30 @@ def _dist_setup(device_kind: str):
 @torch.no_grad()
 def validate(model, items: list[dict], device, batch_size: int = 4,
              memory_format: torch.memory_format = torch.contiguous_format) -> dict[str, float]:
-    """Scores of the last stack on fixed validation items (points thresholded at 0.5)."""
+    """Scores of the last stack on fixed validation items (points thresholded at 0.5)
+    and, for a model with depth maps, their mean absolute error in cm
+    (``depth_front_cm``, ``depth_back_cm``) over the pixels that see the scan."""
     model.eval()
-    preds, labs = [], []
+    preds, labs, errors = [], [], []
     for s in range(0, len(items), batch_size):
         b = _collate(items[s : s + batch_size])
         net = model.module if hasattr(model, "module") else model
         img = b["image"].to(device).contiguous(memory_format=memory_format)
-        occ = net.query(net.encode(img), b["points"].to(device))
+        maps = net.encode(img)
+        occ = net.query(maps, b["points"].to(device))
         preds.append(occ.float().cpu() > 0.5)
         labs.append(b["labels"] > 0.5)
+        depth = net.depth_maps(maps[-1:])
+        if depth and "depth" in b:
+            err = (depth[0].float().cpu() - b["depth"]).abs() * b["metres_per_unit"][:, None, None, None] * 100
+            errors.append(err.transpose(0, 1).reshape(2, -1))
     model.train()
-    return binary_scores(torch.cat(preds), torch.cat(labs))
+    scores = binary_scores(torch.cat(preds), torch.cat(labs))
+    if errors:
+        err = torch.cat(errors, 1)
+        for name, e in zip(("depth_front_cm", "depth_back_cm"), err):
+            scores[name] = float(e[torch.isfinite(e)].mean())
+    return scores
 
 
 def _split(ds_root: Path, image_size: int, val_scans: int) -> tuple[list[str], list[str]]:
@@ -174,9 +198,15 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
         from .checkpoint import load_model
 
         init, info = load_model(cfg.init_weights)
-        if config_to_dict(init.cfg) != config_to_dict(model_cfg):
+        # the config's name is a label: "small" shipped before depth maps is "small-pifu" now
+        same = dataclasses.replace(init.cfg, name=model_cfg.name)
+        grown = dataclasses.replace(same, depth_maps=True, depth_gap_unit=model_cfg.depth_gap_unit)
+        if config_to_dict(same) == config_to_dict(model_cfg):
+            model.load_state_dict(init.state_dict())
+        elif model_cfg.depth_maps and not init.cfg.depth_maps and config_to_dict(grown) == config_to_dict(model_cfg):
+            load_without_depth_maps(model, init.state_dict())  # grows depth maps; starts as the model it grew from
+        else:
             raise InputError(f"init_weights {cfg.init_weights}: trained with another model config ({init.cfg.name!r})")
-        model.load_state_dict(init.state_dict())
     if cfg.resume:
         state = load_training_state(ckpt_path, model_cfg)
         model.load_state_dict(state["model"])
@@ -186,10 +216,11 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
         model = torch.nn.parallel.DistributedDataParallel(model)
 
     train_scans, val_scans = _split(cfg.data, model_cfg.image_size, cfg.val_scans)
+    depth_size = model_cfg.image_size // model_cfg.encoder.downsample if model_cfg.depth_maps else 0
     ds = SingleImageDataset(cfg.data, model_cfg.image_size, model_cfg.margin, cfg.sampling, cfg.augment,
-                            scans=train_scans, seed=cfg.seed)
+                            scans=train_scans, seed=cfg.seed, depth_map_size=depth_size)
     val_ds = SingleImageDataset(cfg.data, model_cfg.image_size, model_cfg.margin, cfg.sampling, None,
-                                scans=val_scans, seed=cfg.seed + 1)
+                                scans=val_scans, seed=cfg.seed + 1, depth_map_size=depth_size)
     val_items = [val_ds.item(i, 0) for i in range(len(val_ds))]
 
     # The data order: per epoch a permutation (seed, epoch), split across ranks.
@@ -221,7 +252,7 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
 
         bar = tqdm(total=cfg.steps, initial=step, desc="training", unit="step", dynamic_ncols=True)
     scores: dict = {}
-    t0, running = time.perf_counter(), []
+    t0, running, running_depth = time.perf_counter(), [], []
     model.train()
     stop_at = cfg.steps if cfg.stop_after is None else min(cfg.steps, step + cfg.stop_after)
     for batch in loader:
@@ -232,8 +263,12 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
         img, pts, lab = (batch[k].to(device, non_blocking=True) for k in ("image", "points", "labels"))
         img = img.contiguous(memory_format=memory_format)
         with torch.autocast(device_type=device_kind, dtype=torch.float16, enabled=use_amp):
-            logits = model(img, pts)
+            logits, depth = model(img, pts)
         loss = occupancy_loss(logits, lab, cfg.loss)
+        if depth:
+            d_loss = depth_map_loss(depth, batch["depth"].to(device, non_blocking=True), model_cfg.depth_gap_unit)
+            running_depth.append(d_loss.item())
+            loss = loss + cfg.depth_loss_weight * d_loss
         if not torch.isfinite(loss):
             raise FloatingPointError(f"training diverged at step {step}: loss {loss.item()}")
         opt.zero_grad(set_to_none=True)
@@ -246,9 +281,12 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
             bar.update(1)
             bar.set_postfix(loss=f"{np.mean(running[-20:]):.4f}")
         if rank == 0 and step % cfg.log_every == 0:
-            _log(log, {"event": "train", "step": step, "loss": float(np.mean(running)), "lr": _schedule(cfg, step - 1),
-                       "seconds": time.perf_counter() - t0})
-            running = []
+            rec = {"event": "train", "step": step, "loss": float(np.mean(running)), "lr": _schedule(cfg, step - 1),
+                   "seconds": time.perf_counter() - t0}
+            if running_depth:  # the depth-map loss alone (the total above includes it, weighted)
+                rec["depth_loss"] = float(np.mean(running_depth))
+            _log(log, rec)
+            running, running_depth = [], []
         last = step == stop_at
         if step % cfg.val_every == 0 or last:
             if rank == 0:

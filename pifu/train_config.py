@@ -19,7 +19,9 @@ class TrainConfig:
 
     data: Path = field(default=Path("out/single_image"), metadata={"help": "single-image set (recon synth single-image)", "positional": True, "metavar": "DATA"})
     output: Path = field(default=Path("out/pifu_run"), metadata={"help": "run folder (created; refused if it holds a run, unless --resume or --force)", "aliases": ("-o",)})
-    config: Literal["small", "paper"] = field(default="small", metadata={"help": "named model config"})
+    config: Literal["small", "small-pifu", "paper"] = field(
+        default="small", metadata={"help": "named model config (small-pifu: small without depth maps, as PIFu)"}
+    )
     model_config: Optional[Path] = field(
         default=None, metadata={"help": "a model config JSON file (as pifu.config_to_dict writes it) instead of --config"}
     )
@@ -28,6 +30,11 @@ class TrainConfig:
     lr: float = field(default=1e-3, metadata={"help": "Adam learning rate"})
     lr_decay_at: tuple[float, ...] = field(default=(0.7, 0.9), metadata={"help": "fractions of the run where the rate drops x0.1"})
     loss: Literal["bce-balanced", "mse"] = field(default="bce-balanced", metadata={"help": "PIFuHD's balanced BCE or PIFu's MSE"})
+    depth_loss_weight: float = field(
+        default=0.1,
+        metadata={"help": "weight of the depth-map loss (L1 in depth-gap units) beside the occupancy loss, for models "
+                          "with depth maps"},
+    )
     val_scans: int = field(default=2, metadata={"help": "scans of DATA held out for validation (0: validate on the training scans)"})
     val_every: int = field(default=250, metadata={"help": "validate every N steps"})
     checkpoint_every: int = field(default=250, metadata={"help": "write checkpoint.pt every N steps"})
@@ -63,6 +70,8 @@ class TrainConfig:
             raise InputError(f"lr: expected a positive learning rate, got {self.lr}")
         if any(not 0 < f < 1 for f in self.lr_decay_at):
             raise InputError(f"lr_decay_at: expected fractions in (0, 1), got {list(self.lr_decay_at)}")
+        if not self.depth_loss_weight >= 0:
+            raise InputError(f"depth_loss_weight: expected a weight >= 0, got {self.depth_loss_weight}")
         if self.val_scans < 0:
             raise InputError(f"val_scans: expected a count >= 0, got {self.val_scans}")
         for name in ("val_every", "checkpoint_every", "log_every"):

@@ -146,6 +146,58 @@ def test_hull_share_lies_in_the_silhouette_with_true_labels(tiny_set):
         SamplingConfig(uniform_fraction=0.5, hull_fraction=0.5).validate()
 
 
+def test_true_depth_maps_bound_the_inside_points_of_every_view(tiny_set):
+    """The depth-map targets: each inside point lies between the front and back depth of
+    its pixel, each outside point of a ray that misses the scan has no depth there, under
+    crops, zooms and flips; and the maps match a direct ray cast of the scan."""
+    from pifu.data import AugmentConfig, SamplingConfig, SingleImageDataset
+
+    aug = AugmentConfig(background_probability=0.0, mask_jitter_px=0)
+    ds = SingleImageDataset(tiny_set, 64, 1.1, SamplingConfig(points_per_view=2048, cache_points=20_000), aug,
+                            seed=0, depth_map_size=64)
+    mirrored = 0
+    for epoch in range(3):
+        for i in range(len(ds)):
+            it = ds.item(i, epoch)
+            mirrored += it["frame"].mirror
+            d, p, lab = it["depth"].numpy(), it["points"].numpy(), it["labels"].numpy() > 0.5
+            px = np.clip(np.floor((p[:, :2] + 1) * 32).astype(int), 0, 63)
+            front, back = d[0][px[:, 1], px[:, 0]], d[1][px[:, 1], px[:, 0]]
+            hit = np.isfinite(front)
+            # a point inside a limb may project to a border pixel whose centre ray misses
+            assert hit[lab].mean() > 0.97
+            inside = lab & hit
+            slack = 2 * 2.0 / 64  # two pixels of depth: the surface slopes within a pixel
+            assert (p[inside, 2] >= front[inside] - slack).mean() > 0.99
+            assert (p[inside, 2] <= back[inside] + slack).mean() > 0.99
+            assert (front[hit] <= back[hit]).all()
+            # the silhouette of the depth maps is the image's
+            support = it["image"].abs().sum(0).numpy() > 0
+            assert (np.isfinite(d[0]) == support).mean() > 0.97
+    assert 0 < mirrored < 3 * len(ds)
+
+
+def test_model_with_depth_maps_starts_as_the_model_it_grew_from(tiny_config):
+    from pifu.model import load_without_depth_maps
+
+    cfg = tiny_config()
+    torch.manual_seed(0)
+    plain = build_model(cfg).eval()
+    for p in plain.parameters():  # not a zero-initialised accident
+        p.data.normal_(0, 0.1)
+    grown = build_model(dataclasses.replace(cfg, depth_maps=True)).eval()
+    load_without_depth_maps(grown, plain.state_dict())
+    img, pts = torch.randn(2, 3, 64, 64), torch.rand(2, 50, 3) * 2 - 1
+    with torch.no_grad():
+        a = plain.query(plain.encode(img), pts)
+        b = grown.query(grown.encode(img), pts)
+        front, back = grown.depth_maps(grown.encode(img))[-1].mean((0, 2, 3)).tolist()
+    torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
+    assert front < 0 < back  # the untrained depth head: a body about the centre plane
+    with pytest.raises(ValueError, match="no depth maps"):
+        load_without_depth_maps(plain, plain.state_dict())
+
+
 def test_named_configs_and_parameter_counts(tiny_config):
     paper = build_model(named_config("paper"))
     assert 15.0e6 < count_parameters(paper) < 16.2e6  # PIFu's ~15.6 M
@@ -154,8 +206,11 @@ def test_named_configs_and_parameter_counts(tiny_config):
     # intermediate supervision: one prediction per stack
     cfg = tiny_config()
     net = build_model(cfg)
-    out = net(torch.zeros(2, 3, 64, 64), torch.zeros(2, 7, 3))
-    assert len(out) == cfg.encoder.stacks and out[0].shape == (2, 7)
+    out, depth = net(torch.zeros(2, 3, 64, 64), torch.zeros(2, 7, 3))
+    assert len(out) == cfg.encoder.stacks and out[0].shape == (2, 7) and depth == []
+    net = build_model(dataclasses.replace(cfg, depth_maps=True))
+    out, depth = net(torch.zeros(2, 3, 64, 64), torch.zeros(2, 7, 3))
+    assert len(depth) == cfg.encoder.stacks and depth[0].shape == (2, 2, 32, 32)  # front, back at the maps' size
 
 
 def test_config_round_trip_and_mismatch():
@@ -167,6 +222,9 @@ def test_config_round_trip_and_mismatch():
         config_from_dict(bad)
     with pytest.raises(InputError, match="format"):
         config_from_dict({**data, "format": "recon-pifu-config/0"})
+    # a config of the first format (before depth maps) reads as the model it described
+    old = {k: v for k, v in data.items() if k not in ("depth_maps", "depth_gap_unit")}
+    assert config_from_dict({**old, "format": "recon-pifu-config/1"}) == dataclasses.replace(cfg, depth_maps=False)
     with pytest.raises(InputError, match="multiple of"):
         dataclasses.replace(cfg, encoder=dataclasses.replace(cfg.encoder, channels=60)).validate()
 

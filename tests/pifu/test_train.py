@@ -14,7 +14,7 @@ import torch
 from pifu.checkpoint import load_model, load_training_state, read_model_info, save_model
 from pifu.config import config_to_dict, named_config
 from pifu.model import build_model
-from pifu.train import binary_scores, occupancy_loss, train
+from pifu.train import binary_scores, depth_map_loss, occupancy_loss, train
 from pifu.train_config import TrainConfig
 from pifu.data import AugmentConfig, SamplingConfig
 from recon.errors import InputError
@@ -47,6 +47,45 @@ def test_small_model_overfits_one_scan(tiny_set, tiny_config, tmp_path):
     # the shipped-format model file loads back into the same function
     model, info = load_model(tmp_path / "run" / "model.safetensors")
     assert info["step"] == 400 and model.cfg == tiny_config()
+
+
+def test_depth_maps_train_and_are_validated(tiny_set, tiny_config, tmp_path):
+    """A model with depth maps trains on both losses, logs the depth loss, and its
+    validated depth error falls as it overfits one scan."""
+    import dataclasses
+
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(tiny_config(), depth_maps=True)
+    scores = train(_cfg(tiny_set, tmp_path / "run", steps=150, val_every=10, log_every=10), model_config=cfg)
+    log = _log(tmp_path / "run")
+    vals = [r for r in log if r["event"] == "val"]
+    assert vals[-1]["depth_front_cm"] < 0.5 * vals[0]["depth_front_cm"], vals
+    assert vals[-1]["depth_back_cm"] < 0.5 * vals[0]["depth_back_cm"], vals
+    assert all("depth_loss" in r for r in log if r["event"] == "train")
+    model, _ = load_model(tmp_path / "run" / "model.safetensors")
+    assert model.cfg.depth_maps and scores["depth_front_cm"] == vals[-1]["depth_front_cm"]
+
+
+def test_init_weights_fine_tunes_and_grows_depth_maps(tiny_set, tiny_config, tmp_path):
+    """--init-weights: a model without depth maps starts one with them (as the same
+    function), whatever its config's name; another architecture is refused."""
+    import dataclasses
+
+    plain = tiny_config()
+    train(_cfg(tiny_set, tmp_path / "a", steps=2, val_every=2, checkpoint_every=2), model_config=plain)
+    src = tmp_path / "a" / "model.safetensors"
+    grown_cfg = dataclasses.replace(plain, name="tiny-with-depth", depth_maps=True)
+    # a vanishing rate: the one step leaves the weights where they started
+    train(_cfg(tiny_set, tmp_path / "b", steps=1, lr=1e-12, val_every=1, checkpoint_every=1, init_weights=src),
+          model_config=grown_cfg)
+    a, _ = load_model(src)
+    b, _ = load_model(tmp_path / "b" / "model.safetensors")
+    img, pts = torch.randn(1, 3, 64, 64), torch.rand(1, 200, 3) * 2 - 1
+    with torch.no_grad():
+        torch.testing.assert_close(b.query(b.encode(img), pts), a.query(a.encode(img), pts), rtol=0, atol=1e-5)
+    other = dataclasses.replace(plain, encoder=dataclasses.replace(plain.encoder, channels=64))
+    with pytest.raises(InputError, match="another model config"):
+        train(_cfg(tiny_set, tmp_path / "c", steps=1, init_weights=src), model_config=other)
 
 
 def test_resume_continues_the_same_run(tiny_set, tiny_config, tmp_path):
@@ -94,6 +133,10 @@ def test_loss_balancing_and_scores():
     # one inside point against the three outside: mean weight 0.375, times 2
     assert occupancy_loss(logits, labels, "bce-balanced").item() == pytest.approx(2 * 0.375 * np.log(2), rel=1e-6)
     assert occupancy_loss(logits, labels, "mse").item() == pytest.approx(0.25)
+    # depth maps: L1 in gap units over the pixels that see the scan (NaN elsewhere), mean over stacks
+    target = torch.tensor([[[[0.1, float("nan")]], [[0.3, float("nan")]]]])  # (1, 2, 1, 2)
+    pred = [torch.tensor([[[[0.0, 5.0]], [[0.3, 5.0]]]]), torch.tensor([[[[0.1, -5.0]], [[0.5, -5.0]]]])]
+    assert depth_map_loss(pred, target, 0.02).item() == pytest.approx(((0.1 + 0.0) / 2 + (0.0 + 0.2) / 2) / 2 / 0.02)
     s = binary_scores(torch.tensor([True, True, False, False]), torch.tensor([True, False, True, False]))
     assert s == {"iou": pytest.approx(1 / 3), "precision": 0.5, "recall": 0.5}
 
