@@ -60,10 +60,22 @@ def heldout_images(root: Path, resolution: int, scans: int, views_per_scan: int)
             missing = [str(p) for p in files.values() if not p.is_file()]
             if missing:
                 raise InputError(f"view {v}: missing {missing} (rendered at another --image-resolution?)")
-            items.append({"scan": sd.name, "view": v.name, "gt": sd / "scan.ply", **files})
+            items.append({"scan": sd.name, "view": v.name, "gt": sd / "scan.ply", "pose": _pose_name(sd), **files})
     if len(scan_dirs) < scans or not items:
         raise InputError(f"views {root}: expected {scans} scans with views, found {len(scan_dirs)}")
     return items
+
+
+def _pose_name(scan_dir: Path) -> str:
+    """The pose of a synthetic scan (its ``meta.json`` spec: a preset's name, or the
+    pose kind), or ``"unknown"`` for a scan that does not say."""
+    import json
+
+    try:
+        pose = json.loads((scan_dir / "meta.json").read_text(encoding="utf-8"))["spec"]["pose"]
+        return str(pose.get("name") or pose["kind"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return "unknown"
 
 
 def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
@@ -100,7 +112,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
                 (out / "meshes").mkdir(exist_ok=True)
                 write_mesh(mesh, out / "meshes" / f"{it['scan']}_{it['view']}.ply", force=cmd.force)
             rows.append({
-                "scan": it["scan"], "view": it["view"], "mode": "dense" if dense else "adaptive",
+                "scan": it["scan"], "view": it["view"], "pose": it["pose"], "mode": "dense" if dense else "adaptive",
                 "seconds": record["seconds"]["total"], "seconds_by_stage": record["seconds"],
                 "evaluations": record["extraction"]["evaluations"],
                 "chamfer_cm": m.chamfer_cm, "p2s_cm": m.p2s_cm, "normal": m.normal,
@@ -124,6 +136,12 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "iou": stat(ada, "iou"),
         "seconds_per_image": stat(ada, "seconds"),
         "watertight_fraction": float(np.mean([r["watertight"] for r in ada])),
+        # where the error lies: a frontal view hides a stride's depth; random poses are hardest
+        "chamfer_cm_by_view": {v: stat([r for r in ada if r["view"] == v], "chamfer_cm")
+                               for v in sorted({r["view"] for r in ada})},
+        "chamfer_cm_by_pose": {p: {"images": sum(r["pose"] == p for r in ada),
+                                   **stat([r for r in ada if r["pose"] == p], "chamfer_cm")}
+                               for p in sorted({r["pose"] for r in ada})},
     }
     if den:
         pairs = [(a, d) for d in den for a in ada if (a["scan"], a["view"]) == (d["scan"], d["view"])]

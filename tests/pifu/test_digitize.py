@@ -135,11 +135,11 @@ def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
     assert m.chamfer_cm < CHAMFER_BOUND_CM, m.chamfer_cm
 
 
-#: The shipped model (calibrated level 0.7) measured 3.64 cm on the shipped example at
-#: 128^3 (docs/PIFU.md); the bound leaves room for floating-point differences between
-#: machines. A wrong frame (a flipped or misplaced camera), broken weights or a lost
-#: calibration (5.77 cm at level 0.5) land above it.
-CHAMFER_BOUND_CM = 4.5
+#: The shipped model (stage 4, calibrated level 0.65) measured 3.05 cm on the shipped
+#: example at 128^3 (docs/PIFU.md); the bound leaves room for floating-point differences
+#: between machines. A wrong frame (a flipped or misplaced camera), broken weights or a
+#: lost calibration (4.67 cm at level 0.5) land above it.
+CHAMFER_BOUND_CM = 4.0
 
 
 def test_cli_rejects_bad_input_with_a_message(tmp_path, tiny_model_file, capsys):
@@ -196,6 +196,12 @@ def test_bench_digitize_end_to_end(tiny_set, tmp_path):
     assert [r["mode"] for r in record["rows"]] == ["adaptive", "dense", "adaptive"]
     assert record["summary"]["images"] == 2 and record["metrics_definition"] == "recon-metrics/1"
     assert record["summary"]["dense"]["evaluated_fraction_median"] < 1
+    # breakdowns: the stick figure's meta.json names no pose; the two views are apart
+    chamfers = [r["chamfer_cm"] for r in record["rows"] if r["mode"] == "adaptive"]
+    assert record["summary"]["chamfer_cm_by_pose"] == {
+        "unknown": {"images": 2, "mean": pytest.approx(np.mean(chamfers)), "median": pytest.approx(np.median(chamfers))}}
+    by_view = record["summary"]["chamfer_cm_by_view"]
+    assert len(by_view) == 2 and sorted(v["mean"] for v in by_view.values()) == pytest.approx(sorted(chamfers))
     assert (tmp_path / "bench" / "bench_digitize.png").stat().st_size > 0
     with pytest.raises(InputError, match="expected 5 scans"):
         run_bench_digitize(BenchDigitizeConfig(views=tiny_set, output_dir=tmp_path / "b2", image_resolution=128, scans=5))
