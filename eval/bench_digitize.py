@@ -54,13 +54,14 @@ def heldout_images(root: Path, resolution: int, scans: int, views_per_scan: int)
     scan_dirs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "scan.ply").is_file())[:scans]
     for sd in scan_dirs:
         views = sorted(v for v in (sd / "views").glob("y*") if (v / "view.json").is_file())[:views_per_scan]
+        pose = _pose_name(sd)
         for v in views:
             r = resolution
             files = {"image": v / f"rgb_{r}.png", "mask": v / f"mask_{r}.png", "camera": v / f"camera_{r}.json"}
             missing = [str(p) for p in files.values() if not p.is_file()]
             if missing:
                 raise InputError(f"view {v}: missing {missing} (rendered at another --image-resolution?)")
-            items.append({"scan": sd.name, "view": v.name, "gt": sd / "scan.ply", "pose": _pose_name(sd), **files})
+            items.append({"scan": sd.name, "view": v.name, "gt": sd / "scan.ply", "pose": pose, **files})
     if len(scan_dirs) < scans or not items:
         raise InputError(f"views {root}: expected {scans} scans with views, found {len(scan_dirs)}")
     return items
