@@ -36,6 +36,10 @@ class BenchDigitizeConfig:
     level: Optional[float] = field(
         default=None, metadata={"help": "occupancy level (default: the checkpoint's calibrated level, else 0.5)"}
     )
+    depth_margin_m: Optional[float] = field(
+        default=None,
+        metadata={"help": "depth carving margin in m (default: the checkpoint's calibrated margin, else none; inf: none)"},
+    )
     dense_images: int = field(default=2, metadata={"help": "also extract the first N images densely (slow) for the ratio"})
     device: str = field(default="cpu", metadata={"help": "cpu or cuda"})
     keep_meshes: bool = field(default=False, metadata={"help": "write each mesh to OUTPUT_DIR/meshes"})
@@ -96,7 +100,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     rec = pifu.load_reconstructor(cmd.checkpoint, cmd.device)
     eval_cfg = EvalConfig()
     gts: dict = {}
-    rows = []
+    rows, margins = [], set()
     from tqdm import tqdm
 
     for k, it in enumerate(tqdm(items, desc="digitizing", unit="image")):
@@ -105,13 +109,14 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         for dense in modes:
             mesh, record = rec.digitize(it["image"], it["mask"], cam,
                                         extract=ExtractConfig(resolution=cmd.resolution, dense=dense), colors=False,
-                                        level=cmd.level)
+                                        level=cmd.level, depth_margin_m=cmd.depth_margin_m)
             if it["scan"] not in gts:
                 gts[it["scan"]] = read_mesh(it["gt"])
             m = evaluate_meshes(mesh, gts[it["scan"]], eval_cfg)
             if cmd.keep_meshes and not dense:
                 (out / "meshes").mkdir(exist_ok=True)
                 write_mesh(mesh, out / "meshes" / f"{it['scan']}_{it['view']}.ply", force=cmd.force)
+            margins.add(record["depth_margin_m"])
             rows.append({
                 "scan": it["scan"], "view": it["view"], "pose": it["pose"], "mode": "dense" if dense else "adaptive",
                 "seconds": record["seconds"]["total"], "seconds_by_stage": record["seconds"],
@@ -161,6 +166,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "checkpoint_info": rec.info,
         "resolution": cmd.resolution,
         "level": rec.level if cmd.level is None else cmd.level,
+        "depth_margin_m": next(iter(margins), None),  # one setting for every image
         "image_resolution": cmd.image_resolution,
         "machine": {"cpu": platform.processor() or platform.machine(), "device": cmd.device},
         "summary": summary,

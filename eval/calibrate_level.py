@@ -6,6 +6,11 @@ This digitizes validation views (never the benchmark's held-out scans) at each
 candidate level, scores Chamfer against the GT scans, and reports the best level;
 with ``--output-model`` it writes a copy of the model whose metadata carries that
 level as ``extraction_level``, which ``recon digitize`` then uses by default.
+
+A model with depth maps can also carve its occupancy to its predicted depth interval
+(``pifu.digitize``, depth carving); ``--depth-margins-m`` adds carving margins as
+candidates (``inf``: no carving), the pair with the lowest Chamfer wins, and the
+calibrated model carries its margin as ``extraction_depth_margin_m``.
 """
 
 from __future__ import annotations
@@ -26,6 +31,11 @@ class LevelConfig:
     scans: tuple[str, ...] = field(default=("scan_00078", "scan_00079"), metadata={"help": "validation scan folders"})
     checkpoint: Optional[Path] = field(default=None, metadata={"help": "model.safetensors (default: the shipped one)"})
     levels: tuple[float, ...] = field(default=(0.5, 0.6, 0.7, 0.8, 0.85, 0.9), metadata={"help": "candidate levels"})
+    depth_margins_m: tuple[float, ...] = field(
+        default=(float("inf"),),
+        metadata={"help": "candidate depth carving margins in m, each tried with every level (inf: no carving; "
+                          "only models with depth maps carve)"},
+    )
     view_step: int = field(default=4, metadata={"help": "use every N-th view of each scan (yaw order)"})
     image_resolution: int = field(default=256, metadata={"help": "which rendered size to feed"})
     resolution: int = field(default=128, metadata={"help": "extraction resolution"})
@@ -46,8 +56,12 @@ def run_calibrate_level(cmd: LevelConfig) -> int:
     check_output_path(cmd.output, force=cmd.force, suffixes=(".json",))
     if cmd.output_model is not None:
         check_output_path(cmd.output_model, force=cmd.force, suffixes=(".safetensors",))
-    if any(not 0 < lv < 1 for lv in cmd.levels):
+    if not cmd.levels or any(not 0 < lv < 1 for lv in cmd.levels):
         raise InputError(f"levels: expected occupancy levels in (0, 1), got {list(cmd.levels)}")
+    if not cmd.depth_margins_m or any(not m >= 0 for m in cmd.depth_margins_m):
+        raise InputError(f"depth_margins_m: expected margins >= 0 m (inf: no carving), got {list(cmd.depth_margins_m)}")
+    # JSON has no inf: "no carving" is recorded as null, as the checkpoint carries it
+    margins = [None if m == float("inf") else float(m) for m in cmd.depth_margins_m]
     items = []
     for scan in cmd.scans:
         folder = Path(cmd.views) / scan
@@ -58,28 +72,43 @@ def run_calibrate_level(cmd: LevelConfig) -> int:
     if not items:
         raise InputError(f"views {cmd.views}: no finished views in {list(cmd.scans)}")
     rec = pifu.load_reconstructor(cmd.checkpoint)
+    if rec.model.depth_head is None and any(m is not None for m in margins):
+        raise InputError(f"depth_margins_m {list(cmd.depth_margins_m)}: this model predicts no depth maps to carve "
+                         f"with (expected inf only)")
     r = cmd.image_resolution
     gts = {folder: read_mesh(folder / "scan.ply") for folder, _ in items}
     rows = []
-    for level in cmd.levels:
-        ch = []
-        for folder, v in items:
-            mesh, _ = rec.digitize(v / f"rgb_{r}.png", v / f"mask_{r}.png", load_camera(v / f"camera_{r}.json"),
-                                   extract=ExtractConfig(resolution=cmd.resolution), colors=False, level=level)
-            ch.append(evaluate_meshes(mesh, gts[folder], EvalConfig(normal=False, iou=False, samples=20_000)).chamfer_cm)
-        rows.append({"level": level, "chamfer_cm_mean": statistics.mean(ch), "chamfer_cm": ch})
-        print(f"level {level:g}: Chamfer {statistics.mean(ch):.3f} cm over {len(ch)} views")
+    for margin in margins:
+        carve = "no carving" if margin is None else f"margin {margin:g} m"
+        for level in cmd.levels:
+            ch = []
+            for folder, v in items:
+                mesh, _ = rec.digitize(v / f"rgb_{r}.png", v / f"mask_{r}.png", load_camera(v / f"camera_{r}.json"),
+                                       extract=ExtractConfig(resolution=cmd.resolution), colors=False, level=level,
+                                       depth_margin_m=float("inf") if margin is None else margin)
+                ch.append(evaluate_meshes(mesh, gts[folder],
+                                          EvalConfig(normal=False, iou=False, samples=20_000)).chamfer_cm)
+            rows.append({"level": level, "depth_margin_m": margin, "chamfer_cm_mean": statistics.mean(ch),
+                         "chamfer_cm": ch})
+            print(f"level {level:g}, {carve}: Chamfer {statistics.mean(ch):.3f} cm over {len(ch)} views")
     best = min(rows, key=lambda row: row["chamfer_cm_mean"])
     record = {"metrics_definition": DEFINITION_VERSION, "checkpoint": str(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT),
               "scans": list(cmd.scans), "views": len(items), "resolution": cmd.resolution, "rows": rows,
-              "best_level": best["level"]}
+              "best_level": best["level"], "best_depth_margin_m": best["depth_margin_m"]}
     write_json(record, cmd.output, force=cmd.force)
-    print(f"best level {best['level']:g} (Chamfer {best['chamfer_cm_mean']:.3f} cm); wrote {cmd.output}")
+    what = f"level {best['level']:g}" + ("" if best["depth_margin_m"] is None else f", depth margin {best['depth_margin_m']:g} m")
+    print(f"best {what} (Chamfer {best['chamfer_cm_mean']:.3f} cm); wrote {cmd.output}")
     if cmd.output_model is not None:
         cfg, info = read_model_info(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT)
-        info = {**info, "extraction_level": best["level"],
-                "extraction_level_calibration": {"scans": list(cmd.scans), "views": len(items),
-                                                 "chamfer_cm_by_level": {str(r_["level"]): r_["chamfer_cm_mean"] for r_ in rows}}}
+        info = {k: v for k, v in info.items() if k != "extraction_depth_margin_m"}
+        info["extraction_level"] = best["level"]
+        if best["depth_margin_m"] is not None:
+            info["extraction_depth_margin_m"] = best["depth_margin_m"]
+        info["extraction_level_calibration"] = {
+            "scans": list(cmd.scans), "views": len(items), "resolution": cmd.resolution,
+            "chamfer_cm": [{"level": r_["level"], "depth_margin_m": r_["depth_margin_m"],
+                            "mean": r_["chamfer_cm_mean"]} for r_ in rows],
+        }
         save_model(cmd.output_model, rec.model, cfg, info)
-        print(f"wrote {cmd.output_model} with extraction_level {best['level']:g}")
+        print(f"wrote {cmd.output_model} with {what}")
     return 0

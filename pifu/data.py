@@ -8,6 +8,9 @@ parameter, so a changed setting never reads a stale cache). :func:`hull_samples`
 adds, when asked (``hull_fraction``), uniform points in the scan's own box, of which
 each view keeps those inside its silhouette: the visual hull, where one image leaves
 depth open and PIFu's sampling (surface and view-cube points) supervises little.
+The column share (``column_fraction``) keeps, of the cached view-cube points, those
+inside the silhouette over the cube's whole depth: the columns in front of and
+behind the body, beyond the scan's box, where a hedging network grows sheets.
 
 :class:`SingleImageDataset` reads a single-image set (``recon synth single-image``)
 and yields, per view: the cropped, augmented image the network sees and points in
@@ -56,6 +59,12 @@ class SamplingConfig:
                           "view's silhouette: the depth the image cannot show (0: PIFu's sampling)"},
     )
     hull_pad_m: float = field(default=0.05, metadata={"help": "padding (m) of the scan's box for --hull-fraction"})
+    column_fraction: float = field(
+        default=0.0,
+        metadata={"help": "share of points drawn uniformly in the view cube among those that project inside the "
+                          "view's silhouette, over the cube's whole depth: where spurious sheets grow in front of and "
+                          "behind the body, beyond the scan's box (0: none)"},
+    )
     balance: bool = field(default=True, metadata={"help": "draw half the points inside and half outside"})
     cache_points: int = field(default=200_000, metadata={"help": "cached surface points per scan and sigma"})
     sample_seed: int = field(default=0, metadata={"help": "seed of the cached samples"})
@@ -71,6 +80,11 @@ class SamplingConfig:
             raise InputError(
                 f"hull_fraction: expected a share in [0, 1) leaving room for surface points beside uniform_fraction "
                 f"{self.uniform_fraction}, got {self.hull_fraction}"
+            )
+        if not 0 <= self.column_fraction < 1 or not self.uniform_fraction + self.hull_fraction + self.column_fraction < 1:
+            raise InputError(
+                f"column_fraction: expected a share in [0, 1) leaving room for surface points beside uniform_fraction "
+                f"{self.uniform_fraction} and hull_fraction {self.hull_fraction}, got {self.column_fraction}"
             )
         if not self.hull_pad_m >= 0:
             raise InputError(f"hull_pad_m: expected a padding >= 0 m, got {self.hull_pad_m}")
@@ -160,6 +174,15 @@ def hull_samples(scan_dir: Path, cfg: SamplingConfig) -> dict[str, np.ndarray]:
     out = {"points": pts.astype(np.float32), "inside": igl.fast_winding_number(V, F, pts) > 0.5}
     _write_cache(path, out)
     return out
+
+
+def _in_silhouette(points: np.ndarray, silhouette: np.ndarray) -> np.ndarray:
+    """(N,) bool: which normalised view points (N, 3) lie in the view cube and project
+    inside ``silhouette`` (S, S) bool (the image as the network sees it)."""
+    px = np.floor((points[:, :2] + 1) * (silhouette.shape[0] / 2)).astype(np.int64)
+    ok = (np.abs(points) <= 1).all(1) & (px >= 0).all(1) & (px < silhouette.shape[0]).all(1)
+    ok[ok] = silhouette[px[ok, 1], px[ok, 0]]
+    return ok
 
 
 def depth_maps(scene, frame: ViewFrame, size: int) -> np.ndarray:
@@ -427,9 +450,10 @@ class SingleImageDataset:
         n = cfg.points_per_view
         n_uni = int(round(n * cfg.uniform_fraction))
         n_hull = int(round(n * cfg.hull_fraction))
+        n_column = int(round(n * cfg.column_fraction))
         # candidates: twice what is needed, so that balancing can choose
         S, K = smp["surface"].shape[:2]
-        pick = rng.integers(0, K, 2 * (n - n_uni - n_hull))
+        pick = rng.integers(0, K, 2 * (n - n_uni - n_hull - n_column))
         which = rng.integers(0, S, len(pick))
         surf = frame.world_to_normalized(smp["surface"][which, pick])
         surf_in = smp["surface_inside"][which, pick]
@@ -441,13 +465,15 @@ class SingleImageDataset:
         if n_hull:  # drawn after the other shares, so hull_fraction 0 keeps PIFu's random stream
             hull = self.hull(scan_dir)
             hp = frame.world_to_normalized(hull["points"])
-            px = np.floor((hp[:, :2] + 1) * (silhouette.shape[0] / 2)).astype(np.int64)
-            ok = (np.abs(hp) <= 1).all(1) & (px >= 0).all(1) & (px < silhouette.shape[0]).all(1)
-            ok[ok] = silhouette[px[ok, 1], px[ok, 0]]
-            cand = np.flatnonzero(ok)
+            cand = np.flatnonzero(_in_silhouette(hp, silhouette))
             h = rng.choice(cand, size=min(len(cand), 2 * n_hull), replace=False) if len(cand) else cand
             pts.append(hp[h])
             lab.append(hull["inside"][h])
+        if n_column:  # drawn last, so column_fraction 0 keeps the streams above
+            cand = np.flatnonzero(_in_silhouette(uni, silhouette))
+            c = rng.choice(cand, size=min(len(cand), 2 * n_column), replace=False) if len(cand) else cand
+            pts.append(uni[c])
+            lab.append(uni_in[c])
         pts, lab = np.concatenate(pts), np.concatenate(lab)
         ok = (np.abs(pts) <= 1).all(1)
         pts, lab = pts[ok], lab[ok]

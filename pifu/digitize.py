@@ -14,6 +14,14 @@ taken to a world frame:
   on the subject's centre plane, x right, y down (image axes), z away from the
   viewer, metres at a scale that makes the subject's mask box ``subject_size_m`` tall
   or wide (its larger side; default 1.7 m).
+
+Depth carving. A model with depth maps (``PifuConfig.depth_maps``) predicts where
+the subject begins and ends along each pixel's ray. With a depth margin, occupancy
+is zero in front of the predicted front depth and behind the predicted back depth,
+each widened by the margin: a single image leaves depth open, and a hedging network
+grows thin sheets far in front of and behind the body (feet, hands), beyond what its
+own depth maps allow. The margin is calibrated with the level (``recon bench
+level``) and carried by the checkpoint as ``extraction_depth_margin_m``.
 """
 
 from __future__ import annotations
@@ -32,7 +40,7 @@ from recon.field import Bounds, Field, FieldKind
 from .config import PifuConfig
 from .frame import ViewFrame
 from .image import LoadedImage, crop_square, load_subject, subject_box, to_network_input
-from .model import PixelAlignedIF
+from .model import PixelAlignedIF, sample_pixel_features
 
 __all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "image_camera", "DEFAULT_SUBJECT_SIZE_M"]
 
@@ -40,25 +48,48 @@ __all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "imag
 DEFAULT_SUBJECT_SIZE_M = 1.7
 
 
+def _check_depth_margin(depth_margin_m: float | None, model: PixelAlignedIF) -> float | None:
+    """The margin to carve with (None: no carving; ``inf`` means none too)."""
+    if depth_margin_m is None or depth_margin_m == float("inf"):
+        return None
+    if not depth_margin_m >= 0:
+        raise InputError(f"depth_margin_m: expected a margin >= 0 m (or inf for no carving), got {depth_margin_m}")
+    if model.depth_head is None:
+        raise InputError(f"depth_margin_m {depth_margin_m}: this model ({model.cfg.name!r}) predicts no depth maps to "
+                         f"carve with (expected no margin)")
+    return float(depth_margin_m)
+
+
 class PifuField(Field):
     """Occupancy from a PIFu model for one encoded image, over the view cube in the
-    image's camera frame (metres). Points outside the cube are outside."""
+    image's camera frame (metres). Points outside the cube are outside; with
+    ``depth_margin_m`` (a model with depth maps), so are points more than that margin
+    in front of the predicted front depth or behind the predicted back depth."""
 
-    def __init__(self, model: PixelAlignedIF, maps: list[torch.Tensor], frame: ViewFrame, level: float = 0.5) -> None:
+    def __init__(self, model: PixelAlignedIF, maps: list[torch.Tensor], frame: ViewFrame, level: float = 0.5,
+                 depth_margin_m: float | None = None) -> None:
         lo, hi = frame.camera_bounds()
         if not 0.0 < level < 1.0:
             raise InputError(f"level: expected an occupancy level in (0, 1), got {level}")
         super().__init__(Bounds(tuple(lo), tuple(hi)), FieldKind.OCCUPANCY, level=level)
         self.model, self.maps, self.frame = model, maps, frame
+        self.depth_margin_m = _check_depth_margin(depth_margin_m, model)
         self.device = maps[0].device
         a, b = frame.normalization()
         self._a = torch.tensor(a, dtype=torch.float32, device=self.device)
         self._b = torch.tensor(b, dtype=torch.float32, device=self.device)
+        # normalised z is camera z times a[2] (> 0) plus an offset: the margin in those units
+        self._margin = None if self.depth_margin_m is None else self.depth_margin_m * float(a[2])
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         n = points.to(self.device, torch.float32) * self._a + self._b
         occ = self.model.query(self.maps, n[None])[0].float()
-        return torch.where((n.abs() <= 1).all(1), occ, torch.zeros_like(occ))
+        keep = (n.abs() <= 1).all(1)
+        if self._margin is not None:
+            # the last stack's depth maps, as the occupancy comes from the last stack
+            fb = sample_pixel_features(self.model.depth_maps(self.maps[-1:])[0].float(), n[None, :, :2])[0]
+            keep &= (n[:, 2] >= fb[0] - self._margin) & (n[:, 2] <= fb[1] + self._margin)
+        return torch.where(keep, occ, torch.zeros_like(occ))
 
 
 @dataclass
@@ -141,21 +172,35 @@ class Reconstructor:
         ``extraction_level`` (docs/PIFU.md) if it has one, else 0.5."""
         return float(self.info.get("extraction_level", 0.5))
 
+    @property
+    def depth_margin_m(self) -> float | None:
+        """The depth margin (m) meshes are carved with (module docstring): the
+        checkpoint's calibrated ``extraction_depth_margin_m`` if it has one, else None
+        (no carving)."""
+        m = self.info.get("extraction_depth_margin_m")
+        return None if m is None else float(m)
+
     @torch.no_grad()
-    def field(self, prepared: PreparedImage, level: float | None = None) -> PifuField:
+    def field(self, prepared: PreparedImage, level: float | None = None,
+              depth_margin_m: float | None = None) -> PifuField:
+        """The occupancy field of one prepared image; ``level`` and ``depth_margin_m``
+        default to :attr:`level` and :attr:`depth_margin_m` (``inf``: no carving)."""
         img = prepared.image[None].to(self.device)
         if self.device.type == "cpu" and self.config.encoder.channels >= 64:  # as in training (pifu.train)
             img = img.contiguous(memory_format=torch.channels_last)
         maps = self.model.encode(img)
-        return PifuField(self.model, maps, prepared.frame, self.level if level is None else level)
+        return PifuField(self.model, maps, prepared.frame, self.level if level is None else level,
+                         self.depth_margin_m if depth_margin_m is None else depth_margin_m)
 
     def digitize(self, image: str | Path, mask: str | Path | None = None, camera=None, *,
                  extract=None, post=None, colors: bool = True, subject_depth_m: float | None = None,
-                 subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, level: float | None = None):
+                 subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, level: float | None = None,
+                 depth_margin_m: float | None = None):
         """Image file → (mesh in the world frame, record). ``extract``: an
         :class:`recon.extract.ExtractConfig` (default: adaptive, 256); ``post``: a
         :class:`recon.post.PostConfig` (default: keep the largest component); ``level``:
-        the occupancy level (default: :attr:`level`)."""
+        the occupancy level (default: :attr:`level`); ``depth_margin_m``: the depth
+        carving margin (default: :attr:`depth_margin_m`; ``inf``: no carving)."""
         from recon.extract import ExtractConfig, Extractor
         from recon.post import PostConfig, postprocess
 
@@ -164,7 +209,7 @@ class Reconstructor:
         prepared = prepare_image(loaded, self.config, camera, subject_depth_m=subject_depth_m,
                                  subject_size_m=subject_size_m)
         t_prep = time.perf_counter()
-        fld = self.field(prepared, level)
+        fld = self.field(prepared, level, depth_margin_m)
         t_enc = time.perf_counter()
         result = Extractor(extract or ExtractConfig(resolution=256)).extract(fld)
         t_ext = time.perf_counter()
@@ -181,6 +226,7 @@ class Reconstructor:
             "frame": "camera world frame" if camera is not None else "image orthographic camera frame (x right, y down, z away; m)",
             "view_frame": prepared.frame.to_dict(),
             "level": fld.level,
+            "depth_margin_m": fld.depth_margin_m,
             "extraction": result.stats.to_dict(),
             "seconds": {"prepare": t_prep - t0, "encode": t_enc - t_prep, "extract": t_ext - t_enc,
                         "post": t_end - t_ext, "total": t_end - t0},

@@ -298,6 +298,11 @@ class DigitizeCommand:
         default=None,
         metadata={"help": "occupancy level of the surface (default: the checkpoint's calibrated level, else 0.5)"},
     )
+    depth_margin_m: Optional[float] = field(
+        default=None,
+        metadata={"help": "carve away occupancy more than this (m) in front of or behind the model's predicted depth "
+                          "maps (default: the checkpoint's calibrated margin, else none; inf: none)"},
+    )
     colors: bool = field(default=True, metadata={"help": "vertex colours sampled from the image (front projection)"})
     subject_size_m: float = field(
         default=1.7, metadata={"help": "without a camera: the larger side of the subject's mask box in metres"}
@@ -353,7 +358,7 @@ class DigitizeCommand:
             mesh, record = rec.digitize(
                 img, mask, camera, extract=ExtractConfig(resolution=self.resolution, dense=self.dense),
                 post=self.post, colors=self.colors, subject_depth_m=self.subject_depth_m,
-                subject_size_m=self.subject_size_m, level=self.level,
+                subject_size_m=self.subject_size_m, level=self.level, depth_margin_m=self.depth_margin_m,
             )
             write_mesh(mesh, out, force=self.force)
             record["output"] = str(out)

@@ -116,6 +116,49 @@ def test_frames_with_and_without_camera(tmp_path, tiny_model_file):
     assert rec.field(p).bounds.lo == pytest.approx(tuple(lo))
 
 
+def test_depth_carving_zeroes_occupancy_outside_the_predicted_interval(tmp_path, tiny_config):
+    """With a depth margin, the field is the uncarved field between the predicted front
+    depth minus the margin and the back depth plus it, and zero outside; a model
+    without depth maps refuses a margin, and inf means no carving."""
+    import dataclasses
+
+    import torch
+
+    from pifu import load
+    from pifu.digitize import PifuField
+
+    cfg = dataclasses.replace(tiny_config(), depth_maps=True)
+    rec = load(save_model(tmp_path / "d.safetensors", build_model(cfg), cfg, {"step": 0}))
+    img, mask = _person_image()
+    s = load_subject(_write(tmp_path / "rgb.png", img), _write(tmp_path / "m.png", mask.astype(np.uint8) * 255))
+    p = prepare_image(s, rec.config, subject_size_m=1.7)
+    maps = rec.field(p).maps
+    c = cfg.encoder.channels
+    maps[-1][:, c], maps[-1][:, c + 1] = -0.2, 0.3  # known front and back depths (normalised)
+    plain = PifuField(rec.model, maps, p.frame, 0.5)
+    margin_m = 0.1
+    carved = PifuField(rec.model, maps, p.frame, 0.5, depth_margin_m=margin_m)
+    a, b = p.frame.normalization()
+    # a ray through the image centre, every depth of the cube, in camera metres
+    zn = torch.linspace(-0.99, 0.99, 199)
+    n = torch.stack([torch.zeros_like(zn), torch.zeros_like(zn), zn], 1).double()
+    pts = ((n - torch.from_numpy(b)) / torch.from_numpy(a)).float()
+    full, cut = plain(pts), carved(pts)
+    m_n = margin_m * a[2]
+    inside = (zn >= -0.2 - m_n + 1e-4) & (zn <= 0.3 + m_n - 1e-4)
+    outside = (zn < -0.2 - m_n - 1e-4) | (zn > 0.3 + m_n + 1e-4)
+    assert inside.any() and outside.any()
+    torch.testing.assert_close(cut[inside], full[inside])
+    assert (cut[outside] == 0).all() and (full[outside] > 0).all()
+    assert carved.depth_margin_m == margin_m and plain.depth_margin_m is None
+    assert PifuField(rec.model, maps, p.frame, 0.5, depth_margin_m=float("inf")).depth_margin_m is None
+    with pytest.raises(InputError, match="depth_margin_m"):
+        PifuField(rec.model, maps, p.frame, 0.5, depth_margin_m=-0.1)
+    flat = load(save_model(tmp_path / "f.safetensors", build_model(tiny_config()), tiny_config(), {"step": 0}))
+    with pytest.raises(InputError, match="no depth maps"):
+        flat.field(prepare_image(s, flat.config, subject_size_m=1.7), depth_margin_m=0.1)
+
+
 def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
     """`recon digitize` with the shipped model on the shipped image: a watertight mesh
     in the camera's world frame, close to the GT scan."""
@@ -211,14 +254,23 @@ def test_level_calibration_writes_a_model_that_digitize_follows(tiny_set, tmp_pa
     from eval.calibrate_level import LevelConfig, run_calibrate_level
     from pifu import load
 
-    cfg = LevelConfig(views=tiny_set, scans=("stick_000",), levels=(0.5, 0.8), view_step=2, image_resolution=128,
-                      resolution=32, output=tmp_path / "level.json", output_model=tmp_path / "calibrated.safetensors")
+    cfg = LevelConfig(views=tiny_set, scans=("stick_000",), levels=(0.5, 0.8), depth_margins_m=(float("inf"), 0.01),
+                      view_step=2, image_resolution=128, resolution=32, output=tmp_path / "level.json",
+                      output_model=tmp_path / "calibrated.safetensors")
     assert run_calibrate_level(cfg) == 0
     record = json.loads((tmp_path / "level.json").read_text())
-    best = min(record["rows"], key=lambda r: r["chamfer_cm_mean"])["level"]
-    assert record["best_level"] == best and len(record["rows"][0]["chamfer_cm"]) == 2
+    assert [(r["level"], r["depth_margin_m"]) for r in record["rows"]] == [(0.5, None), (0.8, None), (0.5, 0.01),
+                                                                          (0.8, 0.01)]
+    best = min(record["rows"], key=lambda r: r["chamfer_cm_mean"])
+    assert (record["best_level"], record["best_depth_margin_m"]) == (best["level"], best["depth_margin_m"])
+    assert len(record["rows"][0]["chamfer_cm"]) == 2
+    # a 1 cm margin carves the shipped model's surfaces: the Chamfer differs from uncarved
+    assert record["rows"][2]["chamfer_cm"] != record["rows"][0]["chamfer_cm"]
     rec = load(tmp_path / "calibrated.safetensors")
-    assert rec.level == best
+    assert (rec.level, rec.depth_margin_m) == (best["level"], best["depth_margin_m"])
+    with pytest.raises(InputError, match="depth_margins_m"):
+        run_calibrate_level(LevelConfig(views=tiny_set, scans=("stick_000",), depth_margins_m=(-1.0,),
+                                        output=tmp_path / "bad.json"))
     from pifu import load_reconstructor
 
     assert rec.info["step"] == load_reconstructor().info["step"]  # the same weights, one more record

@@ -146,6 +146,43 @@ def test_hull_share_lies_in_the_silhouette_with_true_labels(tiny_set):
         SamplingConfig(uniform_fraction=0.5, hull_fraction=0.5).validate()
 
 
+def test_column_share_spans_the_silhouette_columns_beyond_the_scan(tiny_set):
+    """The column share: points inside the view's silhouette over the view cube's whole
+    depth (so also beyond the scan's box, where the hull share never reaches), labelled
+    by the winding number; a zero share leaves the items exactly as they were."""
+    import igl
+
+    from pifu.data import AugmentConfig, SamplingConfig, SingleImageDataset
+    from recon.io import read_mesh
+
+    aug = AugmentConfig(background_probability=0.0, mask_jitter_px=0)
+    kw = dict(points_per_view=512, balance=False, cache_points=20_000, uniform_fraction=0.0)
+    only_column = SingleImageDataset(tiny_set, 64, 1.1, SamplingConfig(**kw, column_fraction=0.99), aug, seed=0)
+    plain = SingleImageDataset(tiny_set, 64, 1.1, SamplingConfig(**kw, hull_fraction=0.2), aug, seed=0)
+    same = SingleImageDataset(tiny_set, 64, 1.1, SamplingConfig(**kw, hull_fraction=0.2, column_fraction=0.0), aug,
+                              seed=0)
+    mesh = read_mesh(only_column.views[0].scan_dir / "scan.ply")
+    V, F = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    lo, hi = mesh.bounds
+    beyond = 0
+    for i in range(len(only_column)):
+        it = only_column.item(i, 0)
+        frame, p, lab = it["frame"], it["points"].numpy(), it["labels"].numpy() > 0.5
+        support = it["image"].abs().sum(0).numpy() > 0
+        px = np.floor((p[:, :2] + 1) * 32).astype(int)
+        # all but the 1 % surface share's candidates (and their repeats: this small cache
+        # holds fewer column candidates than the share asks for)
+        assert support[px[:, 1], px[:, 0]].mean() > 0.95
+        world = frame.camera_to_world(frame.normalized_to_camera(p))
+        np.testing.assert_array_equal(lab, igl.fast_winding_number(V, F, world) > 0.5)
+        beyond += ((world < lo - 0.1) | (world > hi + 0.1)).any(1).sum()
+        a, b = plain.item(i, 0), same.item(i, 0)
+        assert torch.equal(a["points"], b["points"]) and torch.equal(a["labels"], b["labels"])
+    assert beyond > 0.2 * 512 * len(only_column)  # much of the column lies outside the scan's box
+    with pytest.raises(InputError, match="column_fraction"):
+        SamplingConfig(uniform_fraction=0.3, hull_fraction=0.3, column_fraction=0.4).validate()
+
+
 def test_true_depth_maps_bound_the_inside_points_of_every_view(tiny_set):
     """The depth-map targets: each inside point lies between the front and back depth of
     its pixel, each outside point of a ray that misses the scan has no depth there, under
