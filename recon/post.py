@@ -539,8 +539,10 @@ def remove_duplicates(mesh: "trimesh.Trimesh") -> tuple["trimesh.Trimesh", StepR
     the surface closed. Degenerate faces are those with a repeated vertex index or
     exactly zero area; duplicate faces are the same vertex triple in any order or
     orientation. Colours: a merged vertex keeps the colour of one of the vertices
-    it replaces. Details: ``duplicate_vertices_merged``, ``degenerate_faces_removed``,
-    ``duplicate_faces_removed``, ``unreferenced_vertices_removed``.
+    it replaces. A watertight mesh is never made non-watertight: if the clean-up
+    would open or pinch it, the mesh is returned as it was, with a note. Details:
+    ``duplicate_vertices_merged``, ``degenerate_faces_removed``,
+    ``duplicate_faces_removed``, ``unreferenced_vertices_removed``, ``reverted``.
     """
     _check_mesh(mesh, "remove_duplicates")
     timer = _Timer("remove_duplicates", mesh)
@@ -573,6 +575,22 @@ def remove_duplicates(mesh: "trimesh.Trimesh") -> tuple["trimesh.Trimesh", StepR
     out = _from_meshset(ms, with_colors, mesh)
     timer.details["watertight_before"] = _is_watertight(mesh)
     timer.details["watertight_after"] = _is_watertight(out)
+    timer.details["reverted"] = False
+    if timer.details["watertight_before"] and not timer.details["watertight_after"]:
+        # On a closed surface nothing here is a duplicate: coincident vertices are
+        # distinct vertices that float rounding put at one point (marching cubes near
+        # a grid point), and merging them, or dropping a zero-area face between them,
+        # pinches or opens the surface. Keep the closed one.
+        merged, removed = timer.details["duplicate_vertices_merged"], timer.details["degenerate_faces_removed"]
+        timer.notes.append(
+            f"kept the surface as it was: merging {merged} coincident vertices and removing {removed} zero-area "
+            f"faces would have opened the closed surface"
+        )
+        for key in ("duplicate_vertices_merged", "degenerate_faces_removed", "duplicate_faces_removed",
+                    "unreferenced_vertices_removed"):
+            timer.details[key] = 0
+        timer.details["watertight_after"], timer.details["reverted"] = True, True
+        out = mesh.copy()
     return timer.done(out)
 
 

@@ -162,6 +162,25 @@ def test_dedup_is_noop_on_welded_mesh():
     assert all(rep.details[k] == 0 for k in ("duplicate_vertices_merged", "degenerate_faces_removed", "duplicate_faces_removed"))
 
 
+def test_dedup_never_opens_a_closed_surface():
+    """Two closed boxes whose vertex sets are separate but touch along an edge (as float
+    rounding can make distinct marching-cubes vertices coincide): merging the
+    coincident vertices would give that edge four faces. The step keeps the closed
+    surface as it was and says so."""
+    a = trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, 1]])
+    b = trimesh.creation.box(bounds=[[1, 1, 0], [2, 2, 1]])
+    mesh = trimesh.Trimesh(np.vstack([a.vertices, b.vertices]), np.vstack([a.faces, b.faces + len(a.vertices)]),
+                           process=False)
+    assert closed(mesh)
+    merged = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    merged.merge_vertices()
+    assert not closed(merged)  # what a blind merge makes of it
+    out, rep = post.remove_duplicates(mesh)
+    assert closed(out) and np.array_equal(out.faces, mesh.faces) and np.array_equal(out.vertices, mesh.vertices)
+    assert rep.details["reverted"] and rep.details["duplicate_vertices_merged"] == 0
+    assert any("would have opened the closed surface" in n for n in rep.notes)
+
+
 # --------------------------------------------------------------------------- components
 
 
