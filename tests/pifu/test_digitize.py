@@ -178,10 +178,11 @@ def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
     assert m.chamfer_cm < CHAMFER_BOUND_CM, m.chamfer_cm
 
 
-#: The shipped model (stage 4, calibrated level 0.65) measured 3.05 cm on the shipped
-#: example at 128^3 (docs/PIFU.md); the bound leaves room for floating-point differences
-#: between machines. A wrong frame (a flipped or misplaced camera), broken weights or a
-#: lost calibration (4.67 cm at level 0.5) land above it.
+#: The shipped model (stage 5, calibrated level 0.6 and depth margin 8 cm) measured
+#: 3.45 cm on the shipped example at 128^3 (docs/PIFU.md; stage 4 measured 3.05 cm: this
+#: view is one that carving makes worse); the bound leaves room for floating-point
+#: differences between machines. A wrong frame (a flipped or misplaced camera), broken
+#: weights or a lost calibration (4.35 cm at level 0.5 without carving) land above it.
 CHAMFER_BOUND_CM = 4.0
 
 
