@@ -100,7 +100,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     rec = pifu.load_reconstructor(cmd.checkpoint, cmd.device)
     eval_cfg = EvalConfig()
     gts: dict = {}
-    rows, margins = [], set()
+    rows, margin = [], None
     from tqdm import tqdm
 
     for k, it in enumerate(tqdm(items, desc="digitizing", unit="image")):
@@ -116,7 +116,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
             if cmd.keep_meshes and not dense:
                 (out / "meshes").mkdir(exist_ok=True)
                 write_mesh(mesh, out / "meshes" / f"{it['scan']}_{it['view']}.ply", force=cmd.force)
-            margins.add(record["depth_margin_m"])
+            margin = record["depth_margin_m"]  # one setting for every image
             rows.append({
                 "scan": it["scan"], "view": it["view"], "pose": it["pose"], "mode": "dense" if dense else "adaptive",
                 "seconds": record["seconds"]["total"], "seconds_by_stage": record["seconds"],
@@ -166,7 +166,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "checkpoint_info": rec.info,
         "resolution": cmd.resolution,
         "level": rec.level if cmd.level is None else cmd.level,
-        "depth_margin_m": next(iter(margins), None),  # one setting for every image
+        "depth_margin_m": margin,
         "image_resolution": cmd.image_resolution,
         "machine": {"cpu": platform.processor() or platform.machine(), "device": cmd.device},
         "summary": summary,

@@ -40,7 +40,7 @@ from recon.field import Bounds, Field, FieldKind
 from .config import PifuConfig
 from .frame import ViewFrame
 from .image import LoadedImage, crop_square, load_subject, subject_box, to_network_input
-from .model import PixelAlignedIF, sample_pixel_features
+from .model import PixelAlignedIF
 
 __all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "image_camera", "DEFAULT_SUBJECT_SIZE_M"]
 
@@ -83,12 +83,13 @@ class PifuField(Field):
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         n = points.to(self.device, torch.float32) * self._a + self._b
-        occ = self.model.query(self.maps, n[None])[0].float()
         keep = (n.abs() <= 1).all(1)
-        if self._margin is not None:
-            # the last stack's depth maps, as the occupancy comes from the last stack
-            fb = sample_pixel_features(self.model.depth_maps(self.maps[-1:])[0].float(), n[None, :, :2])[0]
-            keep &= (n[:, 2] >= fb[0] - self._margin) & (n[:, 2] <= fb[1] + self._margin)
+        if self._margin is None:
+            occ = self.model.query(self.maps, n[None])[0].float()
+        else:
+            # the last stack's depths, looked up with the features the occupancy comes from
+            occ, front, back = (t[0].float() for t in self.model.query_with_depth(self.maps, n[None]))
+            keep &= (n[:, 2] >= front - self._margin) & (n[:, 2] <= back + self._margin)
         return torch.where(keep, occ, torch.zeros_like(occ))
 
 

@@ -124,17 +124,30 @@ class PixelAlignedIF(nn.Module):
         zn = points[..., 2].to(maps[0].dtype)
         z = self.depth_features(zn)
         chosen = maps if all_stacks else maps[-1:]
-        out = []
-        for m in chosen:
-            f = sample_pixel_features(m, points[..., :2])
-            if self.depth_head is not None:
-                c, u = self.cfg.encoder.channels, self.cfg.depth_gap_unit
-                front, back = f[:, c], f[:, c + 1]
-                f = torch.cat([f[:, :c], z, ((zn - front) / u)[:, None], ((back - zn) / u)[:, None]], 1)
-            else:
-                f = torch.cat([f, z], 1)
-            out.append(self.head(f, logits))
+        out = [self.head(self._head_input(m, points, zn, z)[0], logits) for m in chosen]
         return out if all_stacks else out[0]
+
+    def query_with_depth(self, maps: list[torch.Tensor], points: torch.Tensor):
+        """The last stack's occupancy (B, N) at normalised view points (B, N, 3), with
+        its predicted front and back depths (B, N) at their pixels (one lookup for
+        both; a model with ``depth_maps``)."""
+        if self.depth_head is None:
+            raise ValueError("query_with_depth: the model has no depth maps")
+        if points.ndim != 3 or points.shape[-1] != 3:
+            raise ValueError(f"points: expected shape (B, N, 3), got {tuple(points.shape)}")
+        zn = points[..., 2].to(maps[0].dtype)
+        f, front, back = self._head_input(maps[-1], points, zn, self.depth_features(zn))
+        return self.head(f, False), front, back
+
+    def _head_input(self, m: torch.Tensor, points: torch.Tensor, zn: torch.Tensor, z: torch.Tensor):
+        """One stack's head input (B, D, N) at ``points``, and (with ``depth_maps``) the
+        front and back depths (B, N) sampled with it, else None."""
+        f = sample_pixel_features(m, points[..., :2])
+        if self.depth_head is None:
+            return torch.cat([f, z], 1), None, None
+        c, u = self.cfg.encoder.channels, self.cfg.depth_gap_unit
+        front, back = f[:, c], f[:, c + 1]
+        return torch.cat([f[:, :c], z, ((zn - front) / u)[:, None], ((back - zn) / u)[:, None]], 1), front, back
 
     def depth_features(self, z: torch.Tensor) -> torch.Tensor:
         """(B, N) normalised depth → (B, 1 + 2K, N): z, then sin/cos(2^k π z) for k < K."""

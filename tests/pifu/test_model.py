@@ -149,7 +149,7 @@ def test_hull_share_lies_in_the_silhouette_with_true_labels(tiny_set):
 def test_column_share_spans_the_silhouette_columns_beyond_the_scan(tiny_set):
     """The column share: points inside the view's silhouette over the view cube's whole
     depth (so also beyond the scan's box, where the hull share never reaches), labelled
-    by the winding number; a zero share leaves the items exactly as they were."""
+    by the winding number; the hull share alone reaches there far less."""
     import igl
 
     from pifu.data import AugmentConfig, SamplingConfig, SingleImageDataset
@@ -158,13 +158,16 @@ def test_column_share_spans_the_silhouette_columns_beyond_the_scan(tiny_set):
     aug = AugmentConfig(background_probability=0.0, mask_jitter_px=0)
     kw = dict(points_per_view=512, balance=False, cache_points=20_000, uniform_fraction=0.0)
     only_column = SingleImageDataset(tiny_set, 64, 1.1, SamplingConfig(**kw, column_fraction=0.99), aug, seed=0)
-    plain = SingleImageDataset(tiny_set, 64, 1.1, SamplingConfig(**kw, hull_fraction=0.2), aug, seed=0)
-    same = SingleImageDataset(tiny_set, 64, 1.1, SamplingConfig(**kw, hull_fraction=0.2, column_fraction=0.0), aug,
-                              seed=0)
+    only_hull = SingleImageDataset(tiny_set, 64, 1.1, SamplingConfig(**kw, hull_fraction=0.99), aug, seed=0)
     mesh = read_mesh(only_column.views[0].scan_dir / "scan.ply")
     V, F = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
     lo, hi = mesh.bounds
-    beyond = 0
+    beyond = {"column": 0, "hull": 0}
+
+    def n_beyond(it):
+        w = it["frame"].camera_to_world(it["frame"].normalized_to_camera(it["points"].numpy()))
+        return int(((w < lo - 0.1) | (w > hi + 0.1)).any(1).sum())
+
     for i in range(len(only_column)):
         it = only_column.item(i, 0)
         frame, p, lab = it["frame"], it["points"].numpy(), it["labels"].numpy() > 0.5
@@ -175,10 +178,10 @@ def test_column_share_spans_the_silhouette_columns_beyond_the_scan(tiny_set):
         assert support[px[:, 1], px[:, 0]].mean() > 0.95
         world = frame.camera_to_world(frame.normalized_to_camera(p))
         np.testing.assert_array_equal(lab, igl.fast_winding_number(V, F, world) > 0.5)
-        beyond += ((world < lo - 0.1) | (world > hi + 0.1)).any(1).sum()
-        a, b = plain.item(i, 0), same.item(i, 0)
-        assert torch.equal(a["points"], b["points"]) and torch.equal(a["labels"], b["labels"])
-    assert beyond > 0.2 * 512 * len(only_column)  # much of the column lies outside the scan's box
+        beyond["column"] += n_beyond(it)
+        beyond["hull"] += n_beyond(only_hull.item(i, 0))
+    assert beyond["column"] > 0.2 * 512 * len(only_column)  # much of the column lies outside the scan's box
+    assert beyond["hull"] < 0.1 * beyond["column"]  # the hull share stops 5 cm beyond the box
     with pytest.raises(InputError, match="column_fraction"):
         SamplingConfig(uniform_fraction=0.3, hull_fraction=0.3, column_fraction=0.4).validate()
 
