@@ -83,6 +83,22 @@ def _pose_name(scan_dir: Path) -> str:
         return "unknown"
 
 
+def _facing_error_deg(record: dict, camera) -> float | None:
+    """The angle (degrees) between the facing the model predicted (``record["facing"]``,
+    camera axes) and the synthetic subject's true one (it faces
+    ``pifu.data.SUBJECT_FACING`` in the world); None for a model without facing."""
+    import numpy as np
+
+    from pifu.data import SUBJECT_FACING
+
+    if "facing" not in record:
+        return None
+    true = np.asarray(camera.R, np.float64) @ np.asarray(SUBJECT_FACING)
+    pred = np.asarray(record["facing"]["camera_axes"])
+    cos = float(pred @ true / (np.linalg.norm(pred) * np.linalg.norm(true)))
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
 def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     import numpy as np
 
@@ -125,6 +141,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
                 "normal_angle_deg": m.normal_angle_deg, "iou": m.iou,
                 "fscore": {str(t): v for t, v in m.fscore.items()},
                 "watertight": record["watertight"], "faces": record["faces"],
+                "facing_error_deg": _facing_error_deg(record, cam),
             })
     ada = [r for r in rows if r["mode"] == "adaptive"]
     den = [r for r in rows if r["mode"] == "dense"]
@@ -142,6 +159,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "iou": stat(ada, "iou"),
         "seconds_per_image": stat(ada, "seconds"),
         "watertight_fraction": float(np.mean([r["watertight"] for r in ada])),
+        "facing_error_deg": stat(ada, "facing_error_deg"),  # None for a model without facing
         # where the error lies: a frontal view hides a stride's depth; random poses are hardest
         "chamfer_cm_by_view": {v: stat([r for r in ada if r["view"] == v], "chamfer_cm")
                                for v in sorted({r["view"] for r in ada})},

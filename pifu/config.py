@@ -24,9 +24,12 @@ __all__ = [
     "CONFIG_FORMAT",
 ]
 
-CONFIG_FORMAT = "recon-pifu-config/2"
+CONFIG_FORMAT = "recon-pifu-config/3"
 #: Older formats this code reads, with the values that reproduce their models.
-_UPGRADES = {"recon-pifu-config/1": {"depth_maps": False, "depth_gap_unit": 0.02}}
+_UPGRADES = {
+    "recon-pifu-config/1": {"depth_maps": False, "depth_gap_unit": 0.02, "facing": False},
+    "recon-pifu-config/2": {"facing": False},
+}
 
 
 @dataclass
@@ -99,6 +102,13 @@ class PifuConfig:
                           "in training) and give the head each point's depth gap to both: depth the occupancy loss "
                           "alone teaches slowly (PIFu: off)"},
     )
+    facing: bool = field(
+        default=False,
+        metadata={"help": "also predict, from every stack's pooled features, the direction the subject faces in the "
+                          "view (supervised in training) and give it to the occupancy and depth-map heads: an "
+                          "orthographic image looks alike from the front and the back, and pixel-local features "
+                          "alone hedge between the two depth orders (PIFu: off)"},
+    )
     depth_gap_unit: float = field(
         default=0.02,
         metadata={"help": "normalised depth that makes one unit of the head's depth-gap inputs (0.02: about 2 cm "
@@ -126,8 +136,10 @@ class PifuConfig:
     @property
     def feature_dim(self) -> int:
         """Input width of the head: image features, the depth and its sin/cos encoding,
-        and the gaps to the predicted front and back depths (``depth_maps``)."""
-        return self.encoder.channels + 1 + 2 * self.depth_frequencies + (2 if self.depth_maps else 0)
+        the gaps to the predicted front and back depths (``depth_maps``), and the
+        predicted facing direction (``facing``), in this order."""
+        return (self.encoder.channels + 1 + 2 * self.depth_frequencies + (2 if self.depth_maps else 0)
+                + (3 if self.facing else 0))
 
 
 def _small() -> PifuConfig:
@@ -138,11 +150,12 @@ def _small() -> PifuConfig:
         head=HeadConfig(hidden=(256, 128, 64), skip_layers=(1, 2)),
         depth_frequencies=6,
         depth_maps=True,
+        facing=True,
     )
 
 
 def _small_pifu() -> PifuConfig:
-    return dataclasses.replace(_small(), name="small-pifu", depth_maps=False)
+    return dataclasses.replace(_small(), name="small-pifu", depth_maps=False, facing=False)
 
 
 NAMED_CONFIGS = {"paper": PifuConfig, "small": _small, "small-pifu": _small_pifu}
@@ -150,7 +163,7 @@ NAMED_CONFIGS = {"paper": PifuConfig, "small": _small, "small-pifu": _small_pifu
 
 def named_config(name: str) -> PifuConfig:
     """``"paper"`` (PIFu's size, about 15.6 M parameters), ``"small"`` (trains on a CPU;
-    with depth maps) or ``"small-pifu"`` (the small one without them, as PIFu)."""
+    with depth maps and facing) or ``"small-pifu"`` (the small one without them, as PIFu)."""
     if name not in NAMED_CONFIGS:
         raise InputError(f"config: expected one of {sorted(NAMED_CONFIGS)}, got {name!r}")
     cfg = NAMED_CONFIGS[name]()

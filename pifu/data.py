@@ -18,7 +18,11 @@ that view's normalised coordinates with their labels, balanced half inside, half
 outside. Every random choice comes from ``(seed, epoch, index)``, so a run and its
 resumption see the same data. With ``depth_map_size`` it also yields the view's true
 front and back depth maps at that resolution (:func:`depth_maps`), the targets of
-the model's depth maps (``PifuConfig.depth_maps``).
+the model's depth maps (``PifuConfig.depth_maps``). Every item also carries the
+direction the subject faces in that view (``facing``, a unit vector in normalised
+view axes), the target of ``PifuConfig.facing``: synthetic scans face
+:data:`SUBJECT_FACING` in the world (``../shared/DESIGN.md``: a subject faces +Z in
+its rest pose; ``recon synth scans`` never turns the root).
 """
 
 from __future__ import annotations
@@ -37,7 +41,10 @@ from recon.errors import InputError
 from .frame import ViewFrame
 from .image import crop_square, subject_box, to_network_input
 
-__all__ = ["SamplingConfig", "AugmentConfig", "occupancy_samples", "hull_samples", "depth_maps", "list_views",
+#: The world direction every synthetic scan faces (DESIGN.md's world frame).
+SUBJECT_FACING = (0.0, 0.0, 1.0)
+
+__all__ = ["SUBJECT_FACING", "SamplingConfig", "AugmentConfig", "occupancy_samples", "hull_samples", "depth_maps", "list_views",
            "SingleImageDataset", "ViewRecord"]
 
 
@@ -437,6 +444,7 @@ class SingleImageDataset:
             "labels": torch.from_numpy(labels.astype(np.float32)),
             "metres_per_unit": frame.metres_per_unit,
             "frame": frame,
+            "facing": torch.from_numpy(frame.direction_to_normalized(SUBJECT_FACING).astype(np.float32)),
         }
         if self.depth_map_size:
             item["depth"] = torch.from_numpy(depth_maps(self.scene(scan_dir), frame, self.depth_map_size))

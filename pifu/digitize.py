@@ -201,7 +201,10 @@ class Reconstructor:
         :class:`recon.extract.ExtractConfig` (default: adaptive, 256); ``post``: a
         :class:`recon.post.PostConfig` (default: keep the largest component); ``level``:
         the occupancy level (default: :attr:`level`); ``depth_margin_m``: the depth
-        carving margin (default: :attr:`depth_margin_m`; ``inf``: no carving)."""
+        carving margin (default: :attr:`depth_margin_m`; ``inf``: no carving). For a
+        model with ``facing`` the record's ``facing`` holds where it believes the
+        subject faces: a unit vector in the image camera's axes and a turntable yaw
+        (``yaw_deg``; 0: facing the camera, ±180: its back to it)."""
         from recon.extract import ExtractConfig, Extractor
         from recon.post import PostConfig, postprocess
 
@@ -235,7 +238,23 @@ class Reconstructor:
             "faces": len(mesh.faces),
             "watertight": bool(mesh.is_watertight) if len(mesh.faces) else False,
         }
+        facing = self.facing(fld)
+        if facing is not None:
+            record["facing"] = facing
         return mesh, record
+
+    def facing(self, fld: PifuField) -> dict | None:
+        """Where the model believes the subject of ``fld`` faces (a model with
+        ``facing``; else None): ``camera_axes``, a unit vector in the image camera's
+        axes, and ``yaw_deg``, the turntable yaw that would show it so (0: facing the
+        camera, ±180: its back to it)."""
+        facing = self.model.facings(fld.maps[-1:])
+        if not facing:
+            return None
+        f = facing[0][0].detach().double().cpu().numpy()
+        f = f * np.sign(fld.frame.normalization()[0])  # normalised view axes -> camera axes
+        return {"camera_axes": (f / max(np.linalg.norm(f), 1e-12)).tolist(),
+                "yaw_deg": float(np.degrees(np.arctan2(-f[0], -f[2])))}
 
 
 def _image_colours(prepared: PreparedImage, vertices: np.ndarray) -> np.ndarray:

@@ -13,6 +13,14 @@ supervised densely in training, and the head also sees the point's gaps to both,
 ``(z - front) / u`` and ``(back - z) / u`` (``u = depth_gap_unit``): positive
 between the two surfaces. A pixel's depth is one regression target per pixel there,
 where the occupancy loss teaches it only through the few points that fall on it.
+
+With ``facing`` each stack also predicts, from its features over the whole image
+(:class:`FacingHead`), the direction the subject faces in the view (a 3-vector in normalised view
+axes, supervised by the true one in training), and both the occupancy head and the
+depth-map head see it. An orthographic image of a body and of its depth mirror
+(front and back swapped) have the same silhouette; features that see only part of
+the image cannot tell which one they look at, and a model without this hedged: at
+oblique views it grew the depth-mirrored copy of the legs beside the true ones.
 """
 
 from __future__ import annotations
@@ -26,8 +34,8 @@ from torch import nn
 from .config import HeadConfig, PifuConfig
 from .hourglass import HourglassEncoder
 
-__all__ = ["OccupancyHead", "DepthMapHead", "PixelAlignedIF", "sample_pixel_features", "build_model", "count_parameters",
-           "load_without_depth_maps"]
+__all__ = ["OccupancyHead", "DepthMapHead", "FacingHead", "PixelAlignedIF", "sample_pixel_features", "build_model",
+           "count_parameters", "grow_into"]
 
 
 def sample_pixel_features(maps: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
@@ -74,10 +82,11 @@ class DepthMapHead(nn.Module):
     #: 1.7 m subject, so an untrained head already says "a body about the centre plane".
     INITIAL_DEPTH = (-0.08, 0.08)
 
-    def __init__(self, channels: int, groups: int) -> None:
+    def __init__(self, channels: int, groups: int, extra_inputs: int = 0) -> None:
         super().__init__()
         mid = channels // 2
-        self.hidden = nn.Sequential(nn.Conv2d(channels, mid, 3, padding=1), nn.GroupNorm(groups, mid), nn.ReLU(True))
+        self.hidden = nn.Sequential(nn.Conv2d(channels + extra_inputs, mid, 3, padding=1), nn.GroupNorm(groups, mid),
+                                    nn.ReLU(True))
         self.out = nn.Conv2d(mid, 2, 1)
         nn.init.zeros_(self.out.weight)
         with torch.no_grad():
@@ -85,6 +94,34 @@ class DepthMapHead(nn.Module):
 
     def forward(self, feat: torch.Tensor) -> torch.Tensor:
         return self.out(self.hidden(feat))
+
+
+class FacingHead(nn.Module):
+    """The direction the subject faces (B, 3), in normalised view axes (x right, y
+    down, z into the image; unit length when trained), from a stack's features
+    (B, C, h, w): two stride-2 3×3 convolutions, their mean and maximum over the image,
+    two linear layers. The cues (face or hair, toes) are small: a plain average of the
+    features held no orientation a linear or small MLP probe could find; the
+    convolutions first make detectors whose maximum survives pooling. The hidden layer
+    is leaky: the true facings average to zero over a set, and plain ReLUs found that
+    constant by all dying (measured: every unit dead after 500 steps)."""
+
+    NEGATIVE_SLOPE = 0.1
+
+    def __init__(self, channels: int, groups: int) -> None:
+        super().__init__()
+        c = channels
+        self.conv = nn.Sequential(
+            nn.Conv2d(c, c, 3, stride=2, padding=1), nn.GroupNorm(groups, c), nn.ReLU(True),
+            nn.Conv2d(c, c, 3, stride=2, padding=1), nn.GroupNorm(groups, c), nn.ReLU(True),
+        )
+        self.hidden = nn.Linear(2 * c, c)
+        self.out = nn.Linear(c, 3)
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        h = self.conv(feat)
+        z = torch.cat([h.mean((2, 3)), h.amax((2, 3))], 1)
+        return self.out(F.leaky_relu(self.hidden(z), self.NEGATIVE_SLOPE))
 
 
 class PixelAlignedIF(nn.Module):
@@ -96,25 +133,39 @@ class PixelAlignedIF(nn.Module):
         self.cfg = cfg
         self.encoder = HourglassEncoder(cfg.encoder)
         self.head = OccupancyHead(cfg.feature_dim, cfg.head)
-        self.depth_head = DepthMapHead(cfg.encoder.channels, cfg.encoder.groups) if cfg.depth_maps else None
+        n_facing = 3 if cfg.facing else 0
+        self.facing_head = FacingHead(cfg.encoder.channels, cfg.encoder.groups) if cfg.facing else None
+        self.depth_head = DepthMapHead(cfg.encoder.channels, cfg.encoder.groups, n_facing) if cfg.depth_maps else None
 
     def encode(self, images: torch.Tensor) -> list[torch.Tensor]:
         """images (B, 3, S, S) in [-1, 1], S = ``cfg.image_size`` → per-stack maps
-        (B, C, h, w), or (B, C + 2, h, w) with ``depth_maps``: the features, then the
-        front and back depth maps (:meth:`depth_maps`)."""
+        (B, C [+ 2] [+ 3], h, w): the features; with ``depth_maps`` the front and back
+        depth maps (:meth:`depth_maps`); with ``facing`` the facing direction, the same
+        at every pixel (:meth:`facings`)."""
         s = self.cfg.image_size
         if images.ndim != 4 or images.shape[1:] != (3, s, s):
             raise ValueError(f"images: expected shape (B, 3, {s}, {s}), got {tuple(images.shape)}")
-        maps = self.encoder(images)
-        if self.depth_head is not None:
-            maps = [torch.cat([m, self.depth_head(m)], 1) for m in maps]
-        return maps
+        out = []
+        for m in self.encoder(images):
+            extra = []
+            if self.facing_head is not None:
+                facing = self.facing_head(m)[:, :, None, None].expand(-1, -1, *m.shape[2:])
+                extra.append(facing)
+            if self.depth_head is not None:
+                extra.insert(0, self.depth_head(torch.cat([m, *extra], 1)))
+            out.append(torch.cat([m, *extra], 1) if extra else m)
+        return out
 
     def depth_maps(self, maps: list[torch.Tensor]) -> list[torch.Tensor]:
         """The per-stack front/back depth maps (B, 2, h, w) within :meth:`encode`'s maps
         (an empty list without ``depth_maps``)."""
         c = self.cfg.encoder.channels
-        return [m[:, c:] for m in maps] if self.depth_head is not None else []
+        return [m[:, c : c + 2] for m in maps] if self.depth_head is not None else []
+
+    def facings(self, maps: list[torch.Tensor]) -> list[torch.Tensor]:
+        """The per-stack facing directions (B, 3) within :meth:`encode`'s maps (an empty
+        list without ``facing``)."""
+        return [m[:, -3:, 0, 0] for m in maps] if self.facing_head is not None else []
 
     def query(self, maps: list[torch.Tensor], points: torch.Tensor, *, all_stacks: bool = False, logits: bool = False):
         """Occupancy at normalised view points (B, N, 3): (B, N) from the last stack, or
@@ -142,12 +193,17 @@ class PixelAlignedIF(nn.Module):
     def _head_input(self, m: torch.Tensor, points: torch.Tensor, zn: torch.Tensor, z: torch.Tensor):
         """One stack's head input (B, D, N) at ``points``, and (with ``depth_maps``) the
         front and back depths (B, N) sampled with it, else None."""
-        f = sample_pixel_features(m, points[..., :2])
+        c = self.cfg.encoder.channels
+        # the facing is one vector per image: read, not interpolated (zero padding would
+        # fade it at the image's border)
+        facing = [m[:, -3:, 0, 0, None].expand(-1, -1, points.shape[1])] if self.facing_head is not None else []
+        f = sample_pixel_features(m, points[..., :2])  # every channel: slicing first would copy the maps
         if self.depth_head is None:
-            return torch.cat([f, z], 1), None, None
-        c, u = self.cfg.encoder.channels, self.cfg.depth_gap_unit
+            return torch.cat([f[:, :c], z, *facing], 1), None, None
+        u = self.cfg.depth_gap_unit
         front, back = f[:, c], f[:, c + 1]
-        return torch.cat([f[:, :c], z, ((zn - front) / u)[:, None], ((back - zn) / u)[:, None]], 1), front, back
+        gaps = [((zn - front) / u)[:, None], ((back - zn) / u)[:, None]]
+        return torch.cat([f[:, :c], z, *gaps, *facing], 1), front, back
 
     def depth_features(self, z: torch.Tensor) -> torch.Tensor:
         """(B, N) normalised depth → (B, 1 + 2K, N): z, then sin/cos(2^k π z) for k < K."""
@@ -158,36 +214,40 @@ class PixelAlignedIF(nn.Module):
         a = z.unsqueeze(1) * f[None, :, None]
         return torch.cat([z.unsqueeze(1), torch.sin(a), torch.cos(a)], 1)
 
-    def forward(self, images: torch.Tensor, points: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """Training forward: per-stack occupancy logits (B, N) and per-stack depth maps
-        (B, 2, h, w) (empty without ``depth_maps``)."""
+    def forward(self, images: torch.Tensor, points: torch.Tensor):
+        """Training forward: per-stack occupancy logits (B, N), per-stack depth maps
+        (B, 2, h, w) (empty without ``depth_maps``) and per-stack facing directions
+        (B, 3) (empty without ``facing``)."""
         maps = self.encode(images)
-        return self.query(maps, points, all_stacks=True, logits=True), self.depth_maps(maps)
+        return self.query(maps, points, all_stacks=True, logits=True), self.depth_maps(maps), self.facings(maps)
 
 
-def load_without_depth_maps(model: PixelAlignedIF, state: dict[str, torch.Tensor]) -> None:
-    """Start a ``depth_maps`` model from the weights ``state`` of the same config without
-    them: every tensor is copied, the head's new depth-gap inputs (the last two columns
-    of each layer that sees the input) start at zero weight, and the depth head keeps
-    its initialisation, so the model starts as the one it grew from."""
+def grow_into(model: PixelAlignedIF, state: dict[str, torch.Tensor]) -> None:
+    """Start ``model`` from the weights ``state`` of the same config with fewer of the
+    optional parts (``depth_maps``, ``facing``): every tensor is copied; the layers that
+    gain inputs (the head's input-seeing layers, the depth head's first convolution)
+    get them as trailing input columns at zero weight, and new parts keep their
+    initialisation, so the model starts as the one it grew from."""
     own = model.state_dict()
-    if model.depth_head is None:
-        raise ValueError("load_without_depth_maps: the model has no depth maps to grow into")
+    new_parts = tuple(p for p, m in (("depth_head.", model.depth_head), ("facing_head.", model.facing_head))
+                      if m is not None and not any(k.startswith(p) for k in state))
+    if not new_parts:
+        raise ValueError("grow_into: the weights already have every part of the model; load them directly")
     extra = sorted(set(state) - set(own))
-    missing = sorted(k for k in set(own) - set(state) if not k.startswith("depth_head."))
+    missing = sorted(k for k in set(own) - set(state) if not k.startswith(new_parts))
     if extra or missing:
-        raise ValueError(f"load_without_depth_maps: weights do not match (unexpected {extra[:3]}, missing {missing[:3]})")
+        raise ValueError(f"grow_into: weights do not match (unexpected {extra[:3]}, missing {missing[:3]})")
     with torch.no_grad():
         for k, v in state.items():
             dst = own[k]
             if dst.shape == v.shape:
                 dst.copy_(v)
-            elif k.startswith("head.hidden.") and k.endswith(".weight") and dst.shape[0] == v.shape[0] \
-                    and dst.shape[1] == v.shape[1] + 2 and dst.shape[2:] == v.shape[2:]:
+            elif (k.startswith("head.hidden.") or k == "depth_head.hidden.0.weight") and k.endswith(".weight") \
+                    and dst.shape[0] == v.shape[0] and dst.shape[1] > v.shape[1] and dst.shape[2:] == v.shape[2:]:
                 dst.zero_()
                 dst[:, : v.shape[1]] = v
             else:
-                raise ValueError(f"load_without_depth_maps: {k} has shape {tuple(v.shape)}, expected {tuple(dst.shape)}")
+                raise ValueError(f"grow_into: {k} has shape {tuple(v.shape)}, expected {tuple(dst.shape)}")
 
 
 def build_model(cfg: PifuConfig) -> PixelAlignedIF:

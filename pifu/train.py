@@ -33,9 +33,10 @@ from .checkpoint import load_training_state, save_model, save_training_state
 from .config import config_to_dict, named_config
 from .data import SingleImageDataset
 from .train_config import TrainConfig
-from .model import build_model, count_parameters, load_without_depth_maps
+from .model import build_model, count_parameters, grow_into
 
-__all__ = ["TrainConfig", "train", "occupancy_loss", "depth_map_loss", "binary_scores", "main"]
+__all__ = ["TrainConfig", "train", "occupancy_loss", "depth_map_loss", "facing_loss", "facing_error_deg",
+           "binary_scores", "main"]
 
 
 def occupancy_loss(logits: list[torch.Tensor], labels: torch.Tensor, kind: str) -> torch.Tensor:
@@ -65,6 +66,18 @@ def depth_map_loss(pred: list[torch.Tensor], target: torch.Tensor, unit: float) 
     return sum((p.float()[valid] - t).abs().mean() for p in pred) / (len(pred) * unit)
 
 
+def facing_loss(pred: list[torch.Tensor], target: torch.Tensor) -> torch.Tensor:
+    """Mean over stacks of the squared error of the facing directions (B, 3) against
+    the true unit vectors ``target`` (B, 3)."""
+    return sum(((p.float() - target) ** 2).sum(1).mean() for p in pred) / len(pred)
+
+
+def facing_error_deg(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(B,) angle in degrees between predicted (B, 3) and true (B, 3) facing directions."""
+    cos = F.cosine_similarity(pred.float(), target.float(), dim=1, eps=1e-8)
+    return torch.rad2deg(torch.arccos(cos.clamp(-1, 1)))
+
+
 def binary_scores(pred_inside: torch.Tensor, inside: torch.Tensor) -> dict[str, float]:
     """IoU, precision and recall of predicted vs true inside labels (bool tensors)."""
     tp = (pred_inside & inside).sum().item()
@@ -80,8 +93,9 @@ def binary_scores(pred_inside: torch.Tensor, inside: torch.Tensor) -> dict[str, 
 def _collate(items: list[dict]) -> dict:
     out = {k: torch.stack([it[k] for it in items]) for k in ("image", "points", "labels")}
     out["metres_per_unit"] = torch.tensor([it["metres_per_unit"] for it in items], dtype=torch.float64)
-    if "depth" in items[0]:
-        out["depth"] = torch.stack([it["depth"] for it in items])
+    for k in ("depth", "facing"):
+        if k in items[0]:
+            out[k] = torch.stack([it[k] for it in items])
     return out
 
 
@@ -99,6 +113,59 @@ class _Items(torch.utils.data.Dataset):
         it = self.ds.item(i, epoch)
         it.pop("frame")
         return it
+
+
+def _parameter_groups(model, grown_parts: tuple[str, ...], lr_scale: float) -> list[dict]:
+    """Adam's groups: the parameters named under ``grown_parts`` (new heads, which learn
+    from scratch while the rest fine-tunes) at ``lr_scale`` times the rate, the rest at
+    the rate; each group records its parts, so a resumed run rebuilds the same groups."""
+    named = list(model.named_parameters())
+    grown = [p for n, p in named if n.startswith(grown_parts)] if grown_parts else []
+    groups = [{"params": [p for n, p in named if not (grown_parts and n.startswith(grown_parts))],
+               "lr_scale": 1.0, "grown_parts": []}]
+    if grown:
+        groups.append({"params": grown, "lr_scale": float(lr_scale), "grown_parts": list(grown_parts)})
+    return groups
+
+
+def warm_up_facing(model, ds: SingleImageDataset, val_items: list[dict], *, views: int, steps: int, lr: float,
+                   seed: int, device, batch_size: int = 16) -> dict[str, float]:
+    """Fit the facing head alone on the frozen encoder's features of ``views`` training
+    views (augmented, encoded once), before a run that grows it. Beside a fine-tuning
+    encoder, a head learning from scratch sat at the zero vector (the mean of the true
+    facings, loss 1.0) for the first 350 steps of batch 4 (measured), while the other
+    heads learnt to ignore its inputs. Returns the facing error (degrees) on the
+    validation items before and after."""
+    net = model.module if hasattr(model, "module") else model
+    rng = np.random.default_rng([seed, 7])
+    pick = rng.choice(len(ds), size=min(views, len(ds)), replace=False)
+    feats, targets = [], []
+    with torch.no_grad():
+        for k, i in enumerate(pick):
+            it = ds.item(int(i), k)
+            feats.append(torch.stack([m[0] for m in net.encoder(it["image"][None].to(device))]).cpu())
+            targets.append(it["facing"])
+        val_feats = [torch.stack([m[0] for m in net.encoder(it["image"][None].to(device))]).cpu() for it in val_items]
+    feats, targets = torch.stack(feats), torch.stack(targets)  # (N, stacks, C, h, w), (N, 3)
+    val_targets = torch.stack([it["facing"] for it in val_items])
+    head = net.facing_head
+
+    def val_error() -> float:
+        with torch.no_grad():
+            pred = torch.stack([head(f[-1:].to(device))[0].cpu() for f in val_feats])
+        return float(facing_error_deg(pred, val_targets).mean())
+
+    before = val_error()
+    opt = torch.optim.Adam(head.parameters(), lr=lr)
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(steps):
+        b = torch.randint(0, len(feats), (batch_size,), generator=gen)
+        f = feats[b].to(device)
+        loss = facing_loss([head(f[:, s]) for s in range(f.shape[1])], targets[b].to(device))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    return {"facing_deg_before": before, "facing_deg_after": val_error(), "views": len(pick), "steps": steps}
 
 
 def _schedule(cfg: TrainConfig, step: int) -> float:
@@ -121,9 +188,10 @@ def validate(model, items: list[dict], device, batch_size: int = 4,
              memory_format: torch.memory_format = torch.contiguous_format) -> dict[str, float]:
     """Scores of the last stack on fixed validation items (points thresholded at 0.5)
     and, for a model with depth maps, their mean absolute error in cm
-    (``depth_front_cm``, ``depth_back_cm``) over the pixels that see the scan."""
+    (``depth_front_cm``, ``depth_back_cm``) over the pixels that see the scan; for a
+    model with ``facing``, the mean angle of its facing error (``facing_deg``)."""
     model.eval()
-    preds, labs, errors = [], [], []
+    preds, labs, errors, facing_deg = [], [], [], []
     for s in range(0, len(items), batch_size):
         b = _collate(items[s : s + batch_size])
         net = model.module if hasattr(model, "module") else model
@@ -136,12 +204,17 @@ def validate(model, items: list[dict], device, batch_size: int = 4,
         if depth and "depth" in b:
             err = (depth[0].float().cpu() - b["depth"]).abs() * b["metres_per_unit"][:, None, None, None] * 100
             errors.append(err.transpose(0, 1).reshape(2, -1))
+        facing = net.facings(maps[-1:])
+        if facing and "facing" in b:
+            facing_deg.append(facing_error_deg(facing[0].cpu(), b["facing"]))
     model.train()
     scores = binary_scores(torch.cat(preds), torch.cat(labs))
     if errors:
         err = torch.cat(errors, 1)
         for name, e in zip(("depth_front_cm", "depth_back_cm"), err):
             scores[name] = float(e[torch.isfinite(e)].mean())
+    if facing_deg:
+        scores["facing_deg"] = float(torch.cat(facing_deg).mean())
     return scores
 
 
@@ -190,26 +263,36 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
     )
     memory_format = torch.channels_last if use_cl else torch.contiguous_format
     model = build_model(model_cfg).to(device, memory_format=memory_format)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     use_amp = cfg.amp and device_kind == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
-    step = 0
+    step, grown_parts = 0, ()
     if cfg.init_weights is not None and not cfg.resume:
         from .checkpoint import load_model
 
         init, info = load_model(cfg.init_weights)
         # the config's name is a label: "small" shipped before depth maps is "small-pifu" now
         same = dataclasses.replace(init.cfg, name=model_cfg.name)
-        grown = dataclasses.replace(same, depth_maps=True, depth_gap_unit=model_cfg.depth_gap_unit)
+        # the optional parts a model may grow (never lose): it starts as the model it grew from
+        grown = dataclasses.replace(same, depth_maps=model_cfg.depth_maps, facing=model_cfg.facing)
+        if not init.cfg.depth_maps:
+            grown = dataclasses.replace(grown, depth_gap_unit=model_cfg.depth_gap_unit)
+        can_grow = (init.cfg.depth_maps <= model_cfg.depth_maps) and (init.cfg.facing <= model_cfg.facing)
         if config_to_dict(same) == config_to_dict(model_cfg):
             model.load_state_dict(init.state_dict())
-        elif model_cfg.depth_maps and not init.cfg.depth_maps and config_to_dict(grown) == config_to_dict(model_cfg):
-            load_without_depth_maps(model, init.state_dict())  # grows depth maps; starts as the model it grew from
+        elif can_grow and config_to_dict(grown) == config_to_dict(model_cfg):
+            grow_into(model, init.state_dict())
+            grown_parts = tuple(prefix for prefix, new in (
+                ("depth_head.", model_cfg.depth_maps and not init.cfg.depth_maps),
+                ("facing_head.", model_cfg.facing and not init.cfg.facing)) if new)
         else:
             raise InputError(f"init_weights {cfg.init_weights}: trained with another model config ({init.cfg.name!r})")
     if cfg.resume:
         state = load_training_state(ckpt_path, model_cfg)
         model.load_state_dict(state["model"])
+        # the saved groups name the grown parts, which keep their rate factor
+        grown_parts = tuple(p for g in state["optimizer"]["param_groups"] for p in g.get("grown_parts", []))
+    opt = torch.optim.Adam(_parameter_groups(model, grown_parts, cfg.grown_lr_scale), lr=cfg.lr)
+    if cfg.resume:
         opt.load_state_dict(state["optimizer"])
         step = int(state["step"])
     if dist is not None:
@@ -222,6 +305,10 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
     val_ds = SingleImageDataset(cfg.data, model_cfg.image_size, model_cfg.margin, cfg.sampling, None,
                                 scans=val_scans, seed=cfg.seed + 1, depth_map_size=depth_size)
     val_items = [val_ds.item(i, 0) for i in range(len(val_ds))]
+    warm = None
+    if cfg.facing_warmup_views and "facing_head." in grown_parts and not cfg.resume:
+        warm = warm_up_facing(model, ds, val_items, views=cfg.facing_warmup_views, steps=cfg.facing_warmup_steps,
+                              lr=cfg.lr * cfg.grown_lr_scale, seed=cfg.seed, device=device)
 
     # The data order: per epoch a permutation (seed, epoch), split across ranks.
     per_step = cfg.batch_size * world
@@ -246,25 +333,31 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
         _log(log, {"event": "start", "step": step, "parameters": count_parameters(model), "world_size": world,
                    "device": str(device), "train_views": len(ds), "val_views": len(val_items),
                    "train_scans": len(train_scans), "val_scans": val_scans})
+        if warm is not None:
+            _log(log, {"event": "facing_warmup", "step": step, **warm})
     bar = None
     if rank == 0 and cfg.progress:
         from tqdm import tqdm
 
         bar = tqdm(total=cfg.steps, initial=step, desc="training", unit="step", dynamic_ncols=True)
     scores: dict = {}
-    t0, running, running_depth = time.perf_counter(), [], []
+    t0, running, running_depth, running_facing = time.perf_counter(), [], [], []
     model.train()
     stop_at = cfg.steps if cfg.stop_after is None else min(cfg.steps, step + cfg.stop_after)
     for batch in loader:
         if step >= stop_at:
             break
         for g in opt.param_groups:
-            g["lr"] = _schedule(cfg, step)
+            g["lr"] = _schedule(cfg, step) * g["lr_scale"]
         img, pts, lab = (batch[k].to(device, non_blocking=True) for k in ("image", "points", "labels"))
         img = img.contiguous(memory_format=memory_format)
         with torch.autocast(device_type=device_kind, dtype=torch.float16, enabled=use_amp):
-            logits, depth = model(img, pts)
+            logits, depth, facing = model(img, pts)
         loss = occupancy_loss(logits, lab, cfg.loss)
+        if facing:
+            f_loss = facing_loss(facing, batch["facing"].to(device, non_blocking=True))
+            running_facing.append(f_loss.item())
+            loss = loss + cfg.facing_loss_weight * f_loss
         if depth:
             d_loss = depth_map_loss(depth, batch["depth"].to(device, non_blocking=True), model_cfg.depth_gap_unit)
             running_depth.append(d_loss.item())
@@ -285,8 +378,10 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
                    "seconds": time.perf_counter() - t0}
             if running_depth:  # the depth-map loss alone (the total above includes it, weighted)
                 rec["depth_loss"] = float(np.mean(running_depth))
+            if running_facing:
+                rec["facing_loss"] = float(np.mean(running_facing))
             _log(log, rec)
-            running, running_depth = [], []
+            running, running_depth, running_facing = [], [], []
         last = step == stop_at
         if step % cfg.val_every == 0 or last:
             if rank == 0:

@@ -35,6 +35,11 @@ class TrainConfig:
         metadata={"help": "weight of the depth-map loss (L1 in depth-gap units) beside the occupancy loss, for models "
                           "with depth maps"},
     )
+    facing_loss_weight: float = field(
+        default=0.1,
+        metadata={"help": "weight of the facing loss (squared error of the unit facing vector) beside the occupancy "
+                          "loss, for models with facing"},
+    )
     val_scans: int = field(default=2, metadata={"help": "scans of DATA held out for validation (0: validate on the training scans)"})
     val_every: int = field(default=250, metadata={"help": "validate every N steps"})
     checkpoint_every: int = field(default=250, metadata={"help": "write checkpoint.pt every N steps"})
@@ -53,6 +58,17 @@ class TrainConfig:
         default=None,
         metadata={"help": "start from these weights (a model.safetensors of the same config): fine-tuning, with a fresh optimizer"},
     )
+    grown_lr_scale: float = field(
+        default=1.0,
+        metadata={"help": "learning-rate factor for the parts --init-weights grows (a new depth-map or facing head "
+                          "learns from scratch while the rest fine-tunes)"},
+    )
+    facing_warmup_views: int = field(
+        default=0,
+        metadata={"help": "when --init-weights grows a facing head: first fit it alone on the frozen encoder's "
+                          "features of this many augmented training views (0: no warm-up)"},
+    )
+    facing_warmup_steps: int = field(default=1500, metadata={"help": "steps (of 16 views) of that warm-up"})
     stop_after: Optional[int] = field(
         default=None,
         metadata={"help": "end this invocation after N steps (checkpointed; continue with --resume), e.g. for job time limits"},
@@ -72,6 +88,13 @@ class TrainConfig:
             raise InputError(f"lr_decay_at: expected fractions in (0, 1), got {list(self.lr_decay_at)}")
         if not self.depth_loss_weight >= 0:
             raise InputError(f"depth_loss_weight: expected a weight >= 0, got {self.depth_loss_weight}")
+        if self.facing_warmup_views < 0 or self.facing_warmup_steps < 0:
+            raise InputError(f"facing warm-up: expected counts >= 0, got {self.facing_warmup_views} views, "
+                             f"{self.facing_warmup_steps} steps")
+        if not self.grown_lr_scale > 0:
+            raise InputError(f"grown_lr_scale: expected a positive factor, got {self.grown_lr_scale}")
+        if not self.facing_loss_weight >= 0:
+            raise InputError(f"facing_loss_weight: expected a weight >= 0, got {self.facing_loss_weight}")
         if self.val_scans < 0:
             raise InputError(f"val_scans: expected a count >= 0, got {self.val_scans}")
         for name in ("val_every", "checkpoint_every", "log_every"):

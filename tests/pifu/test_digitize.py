@@ -251,6 +251,41 @@ def test_bench_digitize_end_to_end(tiny_set, tmp_path):
         run_bench_digitize(BenchDigitizeConfig(views=tiny_set, output_dir=tmp_path / "b2", image_resolution=128, scans=5))
 
 
+def test_record_reports_the_predicted_facing(tiny_set, tiny_config, tmp_path):
+    """A model with facing: the record's facing is the facing head's output in the
+    camera's axes and as a turntable yaw, and the bench's facing error is its angle to
+    the subject's true facing (here the head is set to output exactly the truth)."""
+    import dataclasses
+
+    import torch
+
+    from eval.bench_digitize import _facing_error_deg, heldout_images
+    from pifu import load
+    from pifu.data import SUBJECT_FACING
+    cfg = dataclasses.replace(tiny_config(), facing=True)
+    model = build_model(cfg)
+    it = [v for v in heldout_images(tiny_set, 128, 1, 4) if not v["view"].startswith("y000")][0]
+    cam = load_camera(it["camera"])
+    true = np.asarray(cam.R) @ np.asarray(SUBJECT_FACING)
+    with torch.no_grad():  # the head's output weights start at zero: it says its bias
+        model.facing_head.out.bias.copy_(torch.tensor(true * 2.0, dtype=torch.float32))
+    rec = load(save_model(tmp_path / "facing.safetensors", model, cfg, {"step": 0}))
+    prepared = prepare_image(load_subject(it["image"], it["mask"]), cfg, cam)
+    record = {"facing": rec.facing(rec.field(prepared))}
+    np.testing.assert_allclose(record["facing"]["camera_axes"], true, atol=1e-6)
+    yaw = json.loads((Path(it["image"]).parent / "view.json").read_text())["yaw_deg"]
+    assert (record["facing"]["yaw_deg"] - yaw + 180) % 360 - 180 == pytest.approx(0, abs=1e-4)
+    assert _facing_error_deg(record, cam) == pytest.approx(0, abs=1e-3)
+    with torch.no_grad():
+        model.facing_head.out.bias.copy_(torch.tensor(-true, dtype=torch.float32))
+    rec = load(save_model(tmp_path / "away.safetensors", model, cfg, {"step": 0}))
+    record = {"facing": rec.facing(rec.field(prepared))}
+    assert _facing_error_deg(record, cam) == pytest.approx(180, abs=1e-3)
+    plain = load(save_model(tmp_path / "plain.safetensors", build_model(tiny_config()), tiny_config(), {"step": 0}))
+    assert plain.facing(plain.field(prepared)) is None
+    assert _facing_error_deg({}, cam) is None  # a model without facing
+
+
 def test_level_calibration_writes_a_model_that_digitize_follows(tiny_set, tmp_path):
     from eval.calibrate_level import LevelConfig, run_calibrate_level
     from pifu import load

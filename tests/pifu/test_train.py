@@ -66,26 +66,105 @@ def test_depth_maps_train_and_are_validated(tiny_set, tiny_config, tmp_path):
     assert model.cfg.depth_maps and scores["depth_front_cm"] == vals[-1]["depth_front_cm"]
 
 
-def test_init_weights_fine_tunes_and_grows_depth_maps(tiny_set, tiny_config, tmp_path):
-    """--init-weights: a model without depth maps starts one with them (as the same
-    function), whatever its config's name; another architecture is refused."""
+def test_init_weights_fine_tunes_and_grows_optional_parts(tiny_set, tiny_config, tmp_path):
+    """--init-weights: a model without depth maps or facing starts one with them (as the
+    same function), whatever its config's name, and one with depth maps grows facing;
+    a part is never dropped, and another architecture is refused."""
     import dataclasses
 
     plain = tiny_config()
     train(_cfg(tiny_set, tmp_path / "a", steps=2, val_every=2, checkpoint_every=2), model_config=plain)
-    src = tmp_path / "a" / "model.safetensors"
-    grown_cfg = dataclasses.replace(plain, name="tiny-with-depth", depth_maps=True)
-    # a vanishing rate: the one step leaves the weights where they started
-    train(_cfg(tiny_set, tmp_path / "b", steps=1, lr=1e-12, val_every=1, checkpoint_every=1, init_weights=src),
-          model_config=grown_cfg)
-    a, _ = load_model(src)
-    b, _ = load_model(tmp_path / "b" / "model.safetensors")
     img, pts = torch.randn(1, 3, 64, 64), torch.rand(1, 200, 3) * 2 - 1
+    src = tmp_path / "a" / "model.safetensors"
+    for run, grown_cfg in (("b", dataclasses.replace(plain, name="tiny-with-depth", depth_maps=True)),
+                           ("c", dataclasses.replace(plain, name="tiny-grown", depth_maps=True, facing=True))):
+        # a vanishing rate: the one step leaves the weights where they started
+        train(_cfg(tiny_set, tmp_path / run, steps=1, lr=1e-12, val_every=1, checkpoint_every=1, init_weights=src),
+              model_config=grown_cfg)
+        a, _ = load_model(src)
+        b, _ = load_model(tmp_path / run / "model.safetensors")
+        with torch.no_grad():
+            torch.testing.assert_close(b.query(b.encode(img), pts), a.query(a.encode(img), pts), rtol=0, atol=1e-5)
+    with_depth = tmp_path / "b" / "model.safetensors"
+    train(_cfg(tiny_set, tmp_path / "d", steps=1, lr=1e-12, val_every=1, checkpoint_every=1, init_weights=with_depth),
+          model_config=dataclasses.replace(plain, depth_maps=True, facing=True))
+    a, _ = load_model(with_depth)
+    b, _ = load_model(tmp_path / "d" / "model.safetensors")
     with torch.no_grad():
-        torch.testing.assert_close(b.query(b.encode(img), pts), a.query(a.encode(img), pts), rtol=0, atol=1e-5)
+        ma, mb = a.encode(img), b.encode(img)
+        torch.testing.assert_close(b.query(mb, pts), a.query(ma, pts), rtol=0, atol=1e-5)
+        torch.testing.assert_close(b.depth_maps(mb)[-1], a.depth_maps(ma)[-1], rtol=0, atol=1e-5)
+    with pytest.raises(InputError, match="another model config"):  # facing is not dropped
+        train(_cfg(tiny_set, tmp_path / "e", steps=1, init_weights=tmp_path / "d" / "model.safetensors"),
+              model_config=dataclasses.replace(plain, depth_maps=True))
     other = dataclasses.replace(plain, encoder=dataclasses.replace(plain.encoder, channels=64))
     with pytest.raises(InputError, match="another model config"):
-        train(_cfg(tiny_set, tmp_path / "c", steps=1, init_weights=src), model_config=other)
+        train(_cfg(tiny_set, tmp_path / "f", steps=1, init_weights=src), model_config=other)
+
+
+def test_grown_parts_learn_at_their_own_rate_and_resume_with_it(tiny_set, tiny_config, tmp_path):
+    """--grown-lr-scale: Adam's first step moves every weight by about the rate, so the
+    grown facing head moves by about scale x rate and the rest by about the rate; a
+    run stopped and resumed keeps the groups and ends where the uninterrupted one does."""
+    import dataclasses
+
+    plain = dataclasses.replace(tiny_config(), depth_maps=True)
+    train(_cfg(tiny_set, tmp_path / "a", steps=1, val_every=1, checkpoint_every=1), model_config=plain)
+    src = tmp_path / "a" / "model.safetensors"
+    grown_cfg = dataclasses.replace(plain, facing=True)
+    kw = dict(steps=2, lr=1e-4, grown_lr_scale=100.0, val_every=1, checkpoint_every=1, init_weights=src,
+              lr_decay_at=(0.99,))
+    train(_cfg(tiny_set, tmp_path / "b", stop_after=1, **kw), model_config=grown_cfg)
+    a, _ = load_model(src)
+    b, _ = load_model(tmp_path / "b" / "model.safetensors")
+    moved = (b.encoder.stem[0].weight - a.encoder.stem[0].weight).abs().max().item()
+    assert 0.5e-4 < moved < 1.5e-4
+    state = load_training_state(tmp_path / "b" / "checkpoint.pt")
+    groups = state["optimizer"]["param_groups"]
+    assert [g["lr_scale"] for g in groups] == [1.0, 100.0] and groups[1]["grown_parts"] == ["facing_head."]
+    assert torch.count_nonzero(b.facing_head.out.weight).item() > 0  # the zero-initialised output moved
+    assert 0.5e-2 < b.facing_head.out.weight.abs().max().item() < 1.5e-2
+    train(_cfg(tiny_set, tmp_path / "b", resume=True, **kw), model_config=grown_cfg)
+    train(_cfg(tiny_set, tmp_path / "c", **kw), model_config=grown_cfg)
+    resumed = load_training_state(tmp_path / "b" / "checkpoint.pt")["model"]
+    full = load_training_state(tmp_path / "c" / "checkpoint.pt")["model"]
+    for k in full:
+        torch.testing.assert_close(resumed[k], full[k], rtol=1e-5, atol=1e-6)
+
+
+def test_facing_warm_up_fits_the_grown_head_before_training(tiny_set, tiny_config, tmp_path):
+    """--facing-warmup-views: a grown facing head is first fitted alone (the rest of the
+    model untouched), and the log says how far its validation error fell."""
+    import dataclasses
+
+    plain = tiny_config()
+    train(_cfg(tiny_set, tmp_path / "a", steps=1, val_every=1, checkpoint_every=1), model_config=plain)
+    src = tmp_path / "a" / "model.safetensors"
+    grown = dataclasses.replace(plain, facing=True)
+    train(_cfg(tiny_set, tmp_path / "b", steps=1, lr=1e-12, grown_lr_scale=1e10, val_every=1, checkpoint_every=1,
+               init_weights=src, facing_warmup_views=4, facing_warmup_steps=200), model_config=grown)
+    warm = [r for r in _log(tmp_path / "b") if r["event"] == "facing_warmup"]
+    assert len(warm) == 1 and warm[0]["views"] == 4
+    assert warm[0]["facing_deg_after"] < 0.5 * warm[0]["facing_deg_before"], warm
+    a, _ = load_model(src)
+    b, _ = load_model(tmp_path / "b" / "model.safetensors")
+    img, pts = torch.randn(1, 3, 64, 64), torch.rand(1, 100, 3) * 2 - 1
+    with torch.no_grad():  # the occupancy does not use the facing yet, and the encoder did not move
+        torch.testing.assert_close(b.query(b.encode(img), pts), a.query(a.encode(img), pts), rtol=0, atol=1e-5)
+
+
+def test_facing_trains_and_is_validated(tiny_set, tiny_config, tmp_path):
+    """A model with facing trains it with the occupancy loss, logs its loss, and its
+    validated facing error falls as it overfits the set's views."""
+    import dataclasses
+
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(tiny_config(), facing=True)
+    train(_cfg(tiny_set, tmp_path / "run", steps=150, val_every=10, log_every=10), model_config=cfg)
+    log = _log(tmp_path / "run")
+    vals = [r for r in log if r["event"] == "val"]
+    assert vals[-1]["facing_deg"] < min(10.0, 0.5 * vals[0]["facing_deg"]), vals
+    assert all("facing_loss" in r for r in log if r["event"] == "train")
 
 
 def test_resume_continues_the_same_run(tiny_set, tiny_config, tmp_path):
