@@ -122,8 +122,10 @@ def test_grown_parts_learn_at_their_own_rate_and_resume_with_it(tiny_set, tiny_c
     state = load_training_state(tmp_path / "b" / "checkpoint.pt")
     groups = state["optimizer"]["param_groups"]
     assert [g["lr_scale"] for g in groups] == [1.0, 100.0] and groups[1]["grown_parts"] == ["facing_head."]
-    assert torch.count_nonzero(b.facing_head.out.weight).item() > 0  # the zero-initialised output moved
-    assert 0.5e-2 < b.facing_head.out.weight.abs().max().item() < 1.5e-2
+    torch.manual_seed(0)  # the run's seed: the facing head as it was initialised there
+    start = build_model(grown_cfg).facing_head
+    grown_moved = (b.facing_head.out.weight - start.out.weight).abs().max().item()
+    assert 0.5e-2 < grown_moved < 1.5e-2
     train(_cfg(tiny_set, tmp_path / "b", resume=True, **kw), model_config=grown_cfg)
     train(_cfg(tiny_set, tmp_path / "c", **kw), model_config=grown_cfg)
     resumed = load_training_state(tmp_path / "b" / "checkpoint.pt")["model"]
