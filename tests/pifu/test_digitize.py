@@ -267,7 +267,8 @@ def test_record_reports_the_predicted_facing(tiny_set, tiny_config, tmp_path):
     it = [v for v in heldout_images(tiny_set, 128, 1, 4) if not v["view"].startswith("y000")][0]
     cam = load_camera(it["camera"])
     true = np.asarray(cam.R) @ np.asarray(SUBJECT_FACING)
-    with torch.no_grad():  # the head's output weights start at zero: it says its bias
+    with torch.no_grad():  # output weights at zero: the head says its bias
+        model.facing_head.out.weight.zero_()
         model.facing_head.out.bias.copy_(torch.tensor(true * 2.0, dtype=torch.float32))
     rec = load(save_model(tmp_path / "facing.safetensors", model, cfg, {"step": 0}))
     prepared = prepare_image(load_subject(it["image"], it["mask"]), cfg, cam)
