@@ -315,9 +315,14 @@ def test_config_round_trip_and_mismatch():
         config_from_dict(bad)
     with pytest.raises(InputError, match="format"):
         config_from_dict({**data, "format": "recon-pifu-config/0"})
-    # a config of the first format (before depth maps) reads as the model it described
-    old = {k: v for k, v in data.items() if k not in ("depth_maps", "depth_gap_unit")}
-    assert config_from_dict({**old, "format": "recon-pifu-config/1"}) == dataclasses.replace(cfg, depth_maps=False)
+    # configs of the older formats (before depth maps; before facing) read as the models they described
+    old = {k: v for k, v in data.items() if k not in ("depth_maps", "depth_gap_unit", "facing")}
+    assert config_from_dict({**old, "format": "recon-pifu-config/1"}) == dataclasses.replace(
+        cfg, depth_maps=False, facing=False)
+    old = {k: v for k, v in data.items() if k != "facing"}
+    assert config_from_dict({**old, "format": "recon-pifu-config/2"}) == dataclasses.replace(cfg, facing=False)
+    with pytest.raises(InputError, match=r"missing keys \['facing'\]"):  # the current format needs it
+        config_from_dict(old)
     with pytest.raises(InputError, match="multiple of"):
         dataclasses.replace(cfg, encoder=dataclasses.replace(cfg.encoder, channels=60)).validate()
 
