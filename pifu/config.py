@@ -104,8 +104,8 @@ class PifuConfig:
     )
     facing: bool = field(
         default=False,
-        metadata={"help": "also predict, from every stack's pooled features, the direction the subject faces in the "
-                          "view (supervised in training) and give it to the occupancy and depth-map heads: an "
+        metadata={"help": "also predict, from every stack's features over the whole image, the direction the subject "
+                          "faces in the view (supervised in training) and give it to the occupancy and depth-map heads: an "
                           "orthographic image looks alike from the front and the back, and pixel-local features "
                           "alone hedge between the two depth orders (PIFu: off)"},
     )

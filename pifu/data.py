@@ -22,7 +22,8 @@ the model's depth maps (``PifuConfig.depth_maps``). Every item also carries the
 direction the subject faces in that view (``facing``, a unit vector in normalised
 view axes), the target of ``PifuConfig.facing``: synthetic scans face
 :data:`SUBJECT_FACING` in the world (``../shared/DESIGN.md``: a subject faces +Z in
-its rest pose; ``recon synth scans`` never turns the root).
+its rest pose; ``recon synth scans`` turns no scan as a whole, and its walking pose
+turns the pelvis by 4° at most).
 """
 
 from __future__ import annotations
