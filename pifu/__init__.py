@@ -3,7 +3,7 @@
 The public surface (the same shape as every method package):
 
 * :class:`PifuConfig` and :func:`named_config` (``"paper"``, ``"small"`` with depth
-  maps and facing, ``"small-pifu"`` without);
+  maps, ``"small-pifu"`` without);
 * :func:`build_model` (a :class:`PixelAlignedIF`: stacked-hourglass encoder,
   pixel-aligned query, occupancy MLP);
 * :func:`train` with :class:`TrainConfig` (one process, or DDP under ``torchrun``);

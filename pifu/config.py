@@ -150,7 +150,6 @@ def _small() -> PifuConfig:
         head=HeadConfig(hidden=(256, 128, 64), skip_layers=(1, 2)),
         depth_frequencies=6,
         depth_maps=True,
-        facing=True,
     )
 
 
@@ -163,7 +162,7 @@ NAMED_CONFIGS = {"paper": PifuConfig, "small": _small, "small-pifu": _small_pifu
 
 def named_config(name: str) -> PifuConfig:
     """``"paper"`` (PIFu's size, about 15.6 M parameters), ``"small"`` (trains on a CPU;
-    with depth maps and facing) or ``"small-pifu"`` (the small one without them, as PIFu)."""
+    with depth maps) or ``"small-pifu"`` (the small one without them, as PIFu)."""
     if name not in NAMED_CONFIGS:
         raise InputError(f"config: expected one of {sorted(NAMED_CONFIGS)}, got {name!r}")
     cfg = NAMED_CONFIGS[name]()
