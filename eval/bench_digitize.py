@@ -40,6 +40,10 @@ class BenchDigitizeConfig:
         default=None,
         metadata={"help": "depth carving margin in m (default: the checkpoint's calibrated margin, else none; inf: none)"},
     )
+    silhouette_fill: Optional[float] = field(
+        default=None,
+        metadata={"help": "silhouette fill fraction (default: the checkpoint's calibrated fraction, else none; 0: none)"},
+    )
     dense_images: int = field(default=2, metadata={"help": "also extract the first N images densely (slow) for the ratio"})
     device: str = field(default="cpu", metadata={"help": "cpu or cuda"})
     keep_meshes: bool = field(default=False, metadata={"help": "write each mesh to OUTPUT_DIR/meshes"})
@@ -116,7 +120,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     rec = pifu.load_reconstructor(cmd.checkpoint, cmd.device)
     eval_cfg = EvalConfig()
     gts: dict = {}
-    rows, margin = [], None
+    rows, margin, fill = [], None, None
     from tqdm import tqdm
 
     for k, it in enumerate(tqdm(items, desc="digitizing", unit="image")):
@@ -125,14 +129,15 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         for dense in modes:
             mesh, record = rec.digitize(it["image"], it["mask"], cam,
                                         extract=ExtractConfig(resolution=cmd.resolution, dense=dense), colors=False,
-                                        level=cmd.level, depth_margin_m=cmd.depth_margin_m)
+                                        level=cmd.level, depth_margin_m=cmd.depth_margin_m,
+                                        silhouette_fill=cmd.silhouette_fill)
             if it["scan"] not in gts:
                 gts[it["scan"]] = read_mesh(it["gt"])
             m = evaluate_meshes(mesh, gts[it["scan"]], eval_cfg)
             if cmd.keep_meshes and not dense:
                 (out / "meshes").mkdir(exist_ok=True)
                 write_mesh(mesh, out / "meshes" / f"{it['scan']}_{it['view']}.ply", force=cmd.force)
-            margin = record["depth_margin_m"]  # one setting for every image
+            margin, fill = record["depth_margin_m"], record["silhouette_fill"]  # one setting for every image
             rows.append({
                 "scan": it["scan"], "view": it["view"], "pose": it["pose"], "mode": "dense" if dense else "adaptive",
                 "seconds": record["seconds"]["total"], "seconds_by_stage": record["seconds"],
@@ -142,6 +147,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
                 "fscore": {str(t): v for t, v in m.fscore.items()},
                 "watertight": record["watertight"], "faces": record["faces"],
                 "facing_error_deg": _facing_error_deg(record, cam),
+                "fill": record["fill"],
             })
     ada = [r for r in rows if r["mode"] == "adaptive"]
     den = [r for r in rows if r["mode"] == "dense"]
@@ -185,6 +191,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "resolution": cmd.resolution,
         "level": rec.level if cmd.level is None else cmd.level,
         "depth_margin_m": margin,
+        "silhouette_fill": fill,
         "image_resolution": cmd.image_resolution,
         "machine": {"cpu": platform.processor() or platform.machine(), "device": cmd.device},
         "summary": summary,

@@ -10,7 +10,9 @@ level as ``extraction_level``, which ``recon digitize`` then uses by default.
 A model with depth maps can also carve its occupancy to its predicted depth interval
 (``pifu.digitize``, depth carving); ``--depth-margins-m`` adds carving margins as
 candidates (``inf``: no carving), the pair with the lowest Chamfer wins, and the
-calibrated model carries its margin as ``extraction_depth_margin_m``.
+calibrated model carries its margin as ``extraction_depth_margin_m``. Likewise
+``--silhouette-fills`` adds silhouette fill fractions (``pifu.digitize``; 0: no fill),
+carried as ``extraction_silhouette_fill``.
 """
 
 from __future__ import annotations
@@ -36,6 +38,10 @@ class LevelConfig:
         metadata={"help": "candidate depth carving margins in m, each tried with every level (inf: no carving; "
                           "only models with depth maps carve)"},
     )
+    silhouette_fills: tuple[float, ...] = field(
+        default=(0.0,),
+        metadata={"help": "candidate silhouette fill fractions, each tried with every level and margin (0: no fill)"},
+    )
     view_step: int = field(default=4, metadata={"help": "use every N-th view of each scan (yaw order)"})
     image_resolution: int = field(default=256, metadata={"help": "which rendered size to feed"})
     resolution: int = field(default=128, metadata={"help": "extraction resolution"})
@@ -60,8 +66,11 @@ def run_calibrate_level(cmd: LevelConfig) -> int:
         raise InputError(f"levels: expected occupancy levels in (0, 1), got {list(cmd.levels)}")
     if not cmd.depth_margins_m or any(not m >= 0 for m in cmd.depth_margins_m):
         raise InputError(f"depth_margins_m: expected margins >= 0 m (inf: no carving), got {list(cmd.depth_margins_m)}")
-    # JSON has no inf: "no carving" is recorded as null, as the checkpoint carries it
+    if not cmd.silhouette_fills or any(not 0 <= f <= 1 for f in cmd.silhouette_fills):
+        raise InputError(f"silhouette_fills: expected fractions in [0, 1] (0: no fill), got {list(cmd.silhouette_fills)}")
+    # JSON has no inf: "no carving" is recorded as null, as the checkpoint carries it; so is "no fill"
     margins = [None if m == float("inf") else float(m) for m in cmd.depth_margins_m]
+    fills = [None if f == 0 else float(f) for f in cmd.silhouette_fills]
     items = []
     for scan in cmd.scans:
         folder = Path(cmd.views) / scan
@@ -78,36 +87,44 @@ def run_calibrate_level(cmd: LevelConfig) -> int:
     r = cmd.image_resolution
     gts = {folder: read_mesh(folder / "scan.ply") for folder, _ in items}
     rows = []
-    for margin in margins:
-        carve = "no carving" if margin is None else f"margin {margin:g} m"
-        for level in cmd.levels:
-            ch = []
-            for folder, v in items:
-                mesh, _ = rec.digitize(v / f"rgb_{r}.png", v / f"mask_{r}.png", load_camera(v / f"camera_{r}.json"),
-                                       extract=ExtractConfig(resolution=cmd.resolution), colors=False, level=level,
-                                       depth_margin_m=float("inf") if margin is None else margin)
-                ch.append(evaluate_meshes(mesh, gts[folder],
-                                          EvalConfig(normal=False, iou=False, samples=20_000)).chamfer_cm)
-            rows.append({"level": level, "depth_margin_m": margin, "chamfer_cm_mean": statistics.mean(ch),
-                         "chamfer_cm": ch})
-            print(f"level {level:g}, {carve}: Chamfer {statistics.mean(ch):.3f} cm over {len(ch)} views")
+    for fill in fills:
+        for margin in margins:
+            setting = ("no carving" if margin is None else f"margin {margin:g} m") + \
+                ("" if fill is None else f", fill {fill:g}")
+            for level in cmd.levels:
+                ch = []
+                for folder, v in items:
+                    mesh, _ = rec.digitize(v / f"rgb_{r}.png", v / f"mask_{r}.png",
+                                           load_camera(v / f"camera_{r}.json"),
+                                           extract=ExtractConfig(resolution=cmd.resolution), colors=False,
+                                           level=level, depth_margin_m=float("inf") if margin is None else margin,
+                                           silhouette_fill=0.0 if fill is None else fill)
+                    ch.append(evaluate_meshes(mesh, gts[folder],
+                                              EvalConfig(normal=False, iou=False, samples=20_000)).chamfer_cm)
+                rows.append({"level": level, "depth_margin_m": margin, "silhouette_fill": fill,
+                             "chamfer_cm_mean": statistics.mean(ch), "chamfer_cm": ch})
+                print(f"level {level:g}, {setting}: Chamfer {statistics.mean(ch):.3f} cm over {len(ch)} views")
     best = min(rows, key=lambda row: row["chamfer_cm_mean"])
     record = {"metrics_definition": DEFINITION_VERSION, "checkpoint": str(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT),
               "scans": list(cmd.scans), "views": len(items), "resolution": cmd.resolution, "rows": rows,
-              "best_level": best["level"], "best_depth_margin_m": best["depth_margin_m"]}
+              "best_level": best["level"], "best_depth_margin_m": best["depth_margin_m"],
+              "best_silhouette_fill": best["silhouette_fill"]}
     write_json(record, cmd.output, force=cmd.force)
-    what = f"level {best['level']:g}" + ("" if best["depth_margin_m"] is None else f", depth margin {best['depth_margin_m']:g} m")
+    what = f"level {best['level']:g}" + ("" if best["depth_margin_m"] is None else f", depth margin {best['depth_margin_m']:g} m") \
+        + ("" if best["silhouette_fill"] is None else f", silhouette fill {best['silhouette_fill']:g}")
     print(f"best {what} (Chamfer {best['chamfer_cm_mean']:.3f} cm); wrote {cmd.output}")
     if cmd.output_model is not None:
         cfg, info = read_model_info(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT)
-        info = {k: v for k, v in info.items() if k != "extraction_depth_margin_m"}
+        info = {k: v for k, v in info.items() if k not in ("extraction_depth_margin_m", "extraction_silhouette_fill")}
         info["extraction_level"] = best["level"]
         if best["depth_margin_m"] is not None:
             info["extraction_depth_margin_m"] = best["depth_margin_m"]
+        if best["silhouette_fill"] is not None:
+            info["extraction_silhouette_fill"] = best["silhouette_fill"]
         info["extraction_level_calibration"] = {
             "scans": list(cmd.scans), "views": len(items), "resolution": cmd.resolution,
             "chamfer_cm": [{"level": r_["level"], "depth_margin_m": r_["depth_margin_m"],
-                            "mean": r_["chamfer_cm_mean"]} for r_ in rows],
+                            "silhouette_fill": r_["silhouette_fill"], "mean": r_["chamfer_cm_mean"]} for r_ in rows],
         }
         save_model(cmd.output_model, rec.model, cfg, info)
         print(f"wrote {cmd.output_model} with {what}")

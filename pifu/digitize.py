@@ -22,6 +22,16 @@ each widened by the margin: a single image leaves depth open, and a hedging netw
 grows thin sheets far in front of and behind the body (feet, hands), beyond what its
 own depth maps allow. The margin is calibrated with the level (``recon bench
 level``) and carried by the checkpoint as ``extraction_depth_margin_m``.
+
+Silhouette fill. The subject covers every pixel of its mask, so every ray through the
+mask must cross the surface. A hedging network leaves some of those rays below the
+level everywhere (a limb whose depth it cannot decide): the mesh then misses part of
+the mask, and those parts carry a large share of the GT-to-reconstruction error. With
+a fill fraction ``f``, each such ray's occupancy is scaled so that its surface lies
+where the occupancy is at least ``f`` times the ray's maximum, i.e. at the depth the
+network finds most likely. Rays that reach ``level / f`` are left as they are; points
+outside the mask are never changed. The fraction is calibrated with the level and the
+margin and carried by the checkpoint as ``extraction_silhouette_fill``.
 """
 
 from __future__ import annotations
@@ -40,12 +50,21 @@ from recon.field import Bounds, Field, FieldKind
 from .config import PifuConfig
 from .frame import ViewFrame
 from .image import LoadedImage, crop_square, load_subject, subject_box, to_network_input
-from .model import PixelAlignedIF
+from .model import PixelAlignedIF, sample_pixel_features
 
-__all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "image_camera", "DEFAULT_SUBJECT_SIZE_M"]
+__all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "image_camera", "DEFAULT_SUBJECT_SIZE_M",
+           "FILL_GRID", "FILL_DEPTHS"]
 
 #: The assumed larger side of the subject's box (m) when no camera is given.
 DEFAULT_SUBJECT_SIZE_M = 1.7
+
+#: Silhouette fill: the ray maxima are taken on a FILL_GRID x FILL_GRID grid of pixel
+#: centres over the network's crop (half its pixels for the small config: the fill is a
+#: smooth gain, interpolated between them) ...
+FILL_GRID = 128
+#: ... at FILL_DEPTHS depths across the view cube (one sample per two cells of a 256^3
+#: extraction; a peak between samples is underestimated, which only fills more).
+FILL_DEPTHS = 128
 
 
 def _check_depth_margin(depth_margin_m: float | None, model: PixelAlignedIF) -> float | None:
@@ -60,14 +79,30 @@ def _check_depth_margin(depth_margin_m: float | None, model: PixelAlignedIF) -> 
     return float(depth_margin_m)
 
 
+def _check_silhouette_fill(fill: float | None, mask) -> float | None:
+    """The fill fraction to use (None: no fill; 0 means none too)."""
+    if fill is None or fill == 0:
+        return None
+    if not 0 < fill <= 1:
+        raise InputError(f"silhouette_fill: expected a fraction in (0, 1] of each ray's maximum (or 0 for no fill), "
+                         f"got {fill}")
+    if mask is None:
+        raise InputError(f"silhouette_fill {fill}: the fill needs the subject's mask (expected mask=, an (S, S) array "
+                         f"over the network's crop)")
+    return float(fill)
+
+
 class PifuField(Field):
     """Occupancy from a PIFu model for one encoded image, over the view cube in the
     image's camera frame (metres). Points outside the cube are outside; with
     ``depth_margin_m`` (a model with depth maps), so are points more than that margin
-    in front of the predicted front depth or behind the predicted back depth."""
+    in front of the predicted front depth or behind the predicted back depth. With
+    ``silhouette_fill`` and ``mask`` (the subject's (S, S) mask over the network's
+    crop), rays through the mask that stay below the level are filled (module doc)."""
 
     def __init__(self, model: PixelAlignedIF, maps: list[torch.Tensor], frame: ViewFrame, level: float = 0.5,
-                 depth_margin_m: float | None = None) -> None:
+                 depth_margin_m: float | None = None, *, mask: np.ndarray | None = None,
+                 silhouette_fill: float | None = None) -> None:
         lo, hi = frame.camera_bounds()
         if not 0.0 < level < 1.0:
             raise InputError(f"level: expected an occupancy level in (0, 1), got {level}")
@@ -80,9 +115,21 @@ class PifuField(Field):
         self._b = torch.tensor(b, dtype=torch.float32, device=self.device)
         # normalised z is camera z times a[2] (> 0) plus an offset: the margin in those units
         self._margin = None if self.depth_margin_m is None else self.depth_margin_m * float(a[2])
+        self.silhouette_fill = _check_silhouette_fill(silhouette_fill, mask)
+        self.fill_stats: dict | None = None
+        self._gain = None if self.silhouette_fill is None else self._fill_gain(mask, self.silhouette_fill)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         n = points.to(self.device, torch.float32) * self._a + self._b
+        occ = self.normalized_occupancy(n)
+        if self._gain is None:
+            return occ
+        gain = torch.nn.functional.grid_sample(self._gain, n[None, None, :, :2], mode="bilinear",
+                                               padding_mode="border", align_corners=False)[0, 0, 0]
+        return (occ * gain).clamp(max=1.0)
+
+    def normalized_occupancy(self, n: torch.Tensor) -> torch.Tensor:
+        """Occupancy (N,) at normalised view points (N, 3), carved, before any fill."""
         keep = (n.abs() <= 1).all(1)
         if self._margin is None:
             occ = self.model.query(self.maps, n[None])[0].float()
@@ -92,18 +139,72 @@ class PifuField(Field):
             keep &= (n[:, 2] >= front - self._margin) & (n[:, 2] <= back + self._margin)
         return torch.where(keep, occ, torch.zeros_like(occ))
 
+    @staticmethod
+    def fill_grid() -> tuple[torch.Tensor, torch.Tensor]:
+        """The normalised x, y (FILL_GRID,) of the fill grid's pixel centres and the
+        depths z (FILL_DEPTHS,) its rays are sampled at."""
+        xy = (torch.arange(FILL_GRID, dtype=torch.float32) + 0.5) * (2.0 / FILL_GRID) - 1.0
+        return xy, torch.linspace(-1.0, 1.0, FILL_DEPTHS)
+
+    @torch.no_grad()
+    def _fill_gain(self, mask: np.ndarray, fill: float, skip_carved: bool = True) -> torch.Tensor:
+        """The gain (1, 1, FILL_GRID, FILL_GRID) that fills the mask's rays (module doc).
+        With carving, the network is queried only at the samples inside each ray's
+        carving interval (the rest are zero anyway: ``skip_carved=False``, the
+        reference, queries them all)."""
+        mask = np.asarray(mask)
+        if mask.ndim != 2 or mask.shape[0] != mask.shape[1]:
+            raise InputError(f"mask: expected a square (S, S) mask over the network's crop, got shape {mask.shape}")
+        t0 = time.perf_counter()
+        xy, zs = self.fill_grid()
+        gy, gx = torch.meshgrid(xy, xy, indexing="ij")
+        m = torch.from_numpy(mask.astype(np.float32))[None, None].to(self.device)
+        grid = torch.stack([gx, gy], -1)[None].to(self.device)
+        inside = torch.nn.functional.grid_sample(m, grid, mode="bilinear", align_corners=False)[0, 0].cpu() > 0.5
+        iy, ix = torch.nonzero(inside, as_tuple=True)
+        ray_max = torch.zeros(FILL_GRID, FILL_GRID)
+        chunk = (1 << 18) // FILL_DEPTHS  # rays per batch: the extractor's default batch of points
+        carve = skip_carved and self._margin is not None
+        if carve:  # each ray's carving interval, from the depths the carve itself reads (normalized_occupancy)
+            c = self.model.cfg.encoder.channels
+            xy_rays = torch.stack([gx[iy, ix], gy[iy, ix]], -1)[None].to(self.device)
+            front, back = sample_pixel_features(self.maps[-1][:, c:c + 2], xy_rays)[0].float().cpu()
+        for s in range(0, len(iy), chunk):
+            sy, sx = iy[s:s + chunk], ix[s:s + chunk]
+            k = len(sy)
+            n = torch.stack([gx[sy, sx][:, None].expand(k, FILL_DEPTHS), gy[sy, sx][:, None].expand(k, FILL_DEPTHS),
+                             zs[None].expand(k, FILL_DEPTHS)], -1)
+            occ = torch.zeros(k, FILL_DEPTHS)
+            live = torch.ones(k, FILL_DEPTHS, dtype=torch.bool)
+            if carve:
+                live = (n[..., 2] >= front[s:s + chunk, None] - self._margin) & \
+                    (n[..., 2] <= back[s:s + chunk, None] + self._margin)
+            if live.any():
+                occ[live] = self.normalized_occupancy(n[live].to(self.device)).cpu()
+            ray_max[sy, sx] = occ.max(1).values
+        # a ray with no occupancy at all (carved away, or nothing there) has no depth to fill at
+        low = inside & (ray_max < self.level / fill) & (ray_max > 0)
+        gain = torch.ones(FILL_GRID, FILL_GRID)
+        gain[low] = self.level / (fill * ray_max[low])
+        self.fill_stats = {"mask_rays": int(inside.sum()), "filled_rays": int(low.sum()),
+                           "empty_rays": int((inside & (ray_max <= 0)).sum()),
+                           "seconds": time.perf_counter() - t0}
+        return gain[None, None].to(self.device)
+
 
 @dataclass
 class PreparedImage:
     """What the network sees and how it relates to the input: ``image`` (3, S, S) in
     [-1, 1], ``frame`` (the cropped view frame), ``full_frame`` (the whole loaded image),
-    ``camera`` (the world camera, or None for the image's own frame) and the loaded input."""
+    ``camera`` (the world camera, or None for the image's own frame), the loaded input
+    and ``mask`` (S, S) bool, the subject's mask over the crop."""
 
     image: torch.Tensor
     frame: ViewFrame
     full_frame: ViewFrame
     camera: object | None
     loaded: LoadedImage
+    mask: np.ndarray
 
 
 def image_camera(loaded: LoadedImage, subject_size_m: float) -> OrthographicCamera:
@@ -138,7 +239,7 @@ def prepare_image(loaded: LoadedImage, cfg: PifuConfig, camera=None, *, subject_
     S = cfg.image_size
     rgb = crop_square(loaded.rgb, x0, y0, side, S)
     mask = crop_square(loaded.mask.astype(np.float32), x0, y0, side, S) > 0.5
-    return PreparedImage(to_network_input(rgb, mask), full.crop(x0, y0, side, S), full, camera, loaded)
+    return PreparedImage(to_network_input(rgb, mask), full.crop(x0, y0, side, S), full, camera, loaded, mask)
 
 
 def _scaled_camera(camera, f: float):
@@ -181,27 +282,38 @@ class Reconstructor:
         m = self.info.get("extraction_depth_margin_m")
         return None if m is None else float(m)
 
+    @property
+    def silhouette_fill(self) -> float | None:
+        """The silhouette fill fraction (module docstring): the checkpoint's calibrated
+        ``extraction_silhouette_fill`` if it has one, else None (no fill)."""
+        f = self.info.get("extraction_silhouette_fill")
+        return None if f is None else float(f)
+
     @torch.no_grad()
     def field(self, prepared: PreparedImage, level: float | None = None,
-              depth_margin_m: float | None = None) -> PifuField:
-        """The occupancy field of one prepared image; ``level`` and ``depth_margin_m``
-        default to :attr:`level` and :attr:`depth_margin_m` (``inf``: no carving)."""
+              depth_margin_m: float | None = None, silhouette_fill: float | None = None) -> PifuField:
+        """The occupancy field of one prepared image; ``level``, ``depth_margin_m`` and
+        ``silhouette_fill`` default to :attr:`level`, :attr:`depth_margin_m` (``inf``: no
+        carving) and :attr:`silhouette_fill` (0: no fill)."""
         img = prepared.image[None].to(self.device)
         if self.device.type == "cpu" and self.config.encoder.channels >= 64:  # as in training (pifu.train)
             img = img.contiguous(memory_format=torch.channels_last)
         maps = self.model.encode(img)
         return PifuField(self.model, maps, prepared.frame, self.level if level is None else level,
-                         self.depth_margin_m if depth_margin_m is None else depth_margin_m)
+                         self.depth_margin_m if depth_margin_m is None else depth_margin_m, mask=prepared.mask,
+                         silhouette_fill=self.silhouette_fill if silhouette_fill is None else silhouette_fill)
 
     def digitize(self, image: str | Path, mask: str | Path | None = None, camera=None, *,
                  extract=None, post=None, colors: bool = True, subject_depth_m: float | None = None,
                  subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, level: float | None = None,
-                 depth_margin_m: float | None = None):
+                 depth_margin_m: float | None = None, silhouette_fill: float | None = None):
         """Image file → (mesh in the world frame, record). ``extract``: an
         :class:`recon.extract.ExtractConfig` (default: adaptive, 256); ``post``: a
         :class:`recon.post.PostConfig` (default: keep the largest component); ``level``:
         the occupancy level (default: :attr:`level`); ``depth_margin_m``: the depth
-        carving margin (default: :attr:`depth_margin_m`; ``inf``: no carving). For a
+        carving margin (default: :attr:`depth_margin_m`; ``inf``: no carving);
+        ``silhouette_fill``: the fill fraction (default: :attr:`silhouette_fill`; 0: no
+        fill). For a
         model with ``facing`` the record's ``facing`` holds where it believes the
         subject faces: a unit vector in the image camera's axes and a turntable yaw
         (``yaw_deg``; 0: facing the camera, ±180: its back to it)."""
@@ -213,7 +325,7 @@ class Reconstructor:
         prepared = prepare_image(loaded, self.config, camera, subject_depth_m=subject_depth_m,
                                  subject_size_m=subject_size_m)
         t_prep = time.perf_counter()
-        fld = self.field(prepared, level, depth_margin_m)
+        fld = self.field(prepared, level, depth_margin_m, silhouette_fill)
         t_enc = time.perf_counter()
         result = Extractor(extract or ExtractConfig(resolution=256)).extract(fld)
         t_ext = time.perf_counter()
@@ -231,6 +343,8 @@ class Reconstructor:
             "view_frame": prepared.frame.to_dict(),
             "level": fld.level,
             "depth_margin_m": fld.depth_margin_m,
+            "silhouette_fill": fld.silhouette_fill,
+            "fill": fld.fill_stats,
             "extraction": result.stats.to_dict(),
             "seconds": {"prepare": t_prep - t0, "encode": t_enc - t_prep, "extract": t_ext - t_enc,
                         "post": t_end - t_ext, "total": t_end - t0},

@@ -303,6 +303,12 @@ class DigitizeCommand:
         metadata={"help": "carve away occupancy more than this (m) in front of or behind the model's predicted depth "
                           "maps (default: the checkpoint's calibrated margin, else none; inf: none)"},
     )
+    silhouette_fill: Optional[float] = field(
+        default=None,
+        metadata={"help": "fill rays through the mask that never reach the level: their surface goes where the "
+                          "occupancy is at least this fraction of the ray's maximum (default: the checkpoint's "
+                          "calibrated fraction, else none; 0: none)"},
+    )
     colors: bool = field(default=True, metadata={"help": "vertex colours sampled from the image (front projection)"})
     subject_size_m: float = field(
         default=1.7, metadata={"help": "without a camera: the larger side of the subject's mask box in metres"}
@@ -359,6 +365,7 @@ class DigitizeCommand:
                 img, mask, camera, extract=ExtractConfig(resolution=self.resolution, dense=self.dense),
                 post=self.post, colors=self.colors, subject_depth_m=self.subject_depth_m,
                 subject_size_m=self.subject_size_m, level=self.level, depth_margin_m=self.depth_margin_m,
+                silhouette_fill=self.silhouette_fill,
             )
             write_mesh(mesh, out, force=self.force)
             record["output"] = str(out)

@@ -159,6 +159,72 @@ def test_depth_carving_zeroes_occupancy_outside_the_predicted_interval(tmp_path,
         flat.field(prepare_image(s, flat.config, subject_size_m=1.7), depth_margin_m=0.1)
 
 
+def test_silhouette_fill_lifts_every_masked_ray_to_the_level(tmp_path, tiny_model_file):
+    """With a fill fraction f, every ray through the mask whose maximum stays below
+    level / f is scaled so that its maximum reaches the level (its profile keeps its
+    shape); rays that reach level / f and points outside the mask keep their values."""
+    import torch
+
+    from pifu import load
+    from pifu.digitize import FILL_GRID, PifuField
+
+    rec = load(tiny_model_file)
+    img, mask = _person_image()
+    s = load_subject(_write(tmp_path / "rgb.png", img), _write(tmp_path / "m.png", mask.astype(np.uint8) * 255))
+    p = prepare_image(s, rec.config, subject_size_m=1.7)
+    maps = rec.field(p).maps
+    a, b = (torch.from_numpy(v) for v in p.frame.normalization())
+    xy, zs = PifuField.fill_grid()
+
+    @torch.no_grad()
+    def rays(field, pixels):  # (K, 2) fill-grid indices (row, col) -> (K, FILL_DEPTHS) field values
+        n = torch.stack([xy[pixels[:, 1]][:, None].expand(-1, len(zs)), xy[pixels[:, 0]][:, None].expand(-1, len(zs)),
+                         zs[None].expand(len(pixels), -1)], -1).reshape(-1, 3).double()
+        return field(((n - b) / a).float()).reshape(len(pixels), len(zs))
+
+    # fill-grid pixels well inside the mask (its pixel and their neighbours are inside),
+    # and one far outside (a corner of the crop)
+    from scipy.ndimage import binary_erosion
+
+    S = p.mask.shape[0]
+    px = ((xy.numpy() + 1) / 2 * S).astype(int)
+    rows, cols = np.nonzero(binary_erosion(p.mask)[np.ix_(px, px)])
+    inside = torch.from_numpy(np.stack([rows, cols], 1)[::7])
+    assert len(inside) > 20 and len(xy) == FILL_GRID
+    plain = PifuField(rec.model, maps, p.frame, 0.5)
+    ray_max = rays(plain, inside).max(1).values
+    fill = 0.9
+    level = float(ray_max.median()) * fill  # half the rays below level / fill, half above
+    filled = PifuField(rec.model, maps, p.frame, level, mask=p.mask, silhouette_fill=fill)
+    before, after = rays(plain, inside), rays(filled, inside)
+    low = ray_max < level / fill
+    assert 0 < low.sum() < len(low)
+    torch.testing.assert_close(after[~low], before[~low])
+    assert (after[low].max(1).values >= level - 1e-5).all()
+    torch.testing.assert_close(after[low] / after[low].max(1, keepdim=True).values,
+                               before[low] / before[low].max(1, keepdim=True).values)
+    corner = torch.tensor([[0, 0]])
+    torch.testing.assert_close(rays(filled, corner), rays(plain, corner))
+    assert 0 < filled.fill_stats["filled_rays"] < filled.fill_stats["mask_rays"]
+    assert PifuField(rec.model, maps, p.frame, level, mask=p.mask, silhouette_fill=0).silhouette_fill is None
+    with pytest.raises(InputError, match="silhouette_fill"):
+        PifuField(rec.model, maps, p.frame, level, mask=p.mask, silhouette_fill=1.5)
+    # with carving, the fill queries only the samples inside the carving interval: the
+    # same gain as querying every sample (the reference)
+    import dataclasses
+
+    cfg = dataclasses.replace(rec.config, depth_maps=True)
+    deep = load(save_model(tmp_path / "d.safetensors", build_model(cfg), cfg, {"step": 0}))
+    dmaps = deep.field(prepare_image(s, deep.config, subject_size_m=1.7)).maps
+    c = cfg.encoder.channels
+    dmaps[-1][:, c], dmaps[-1][:, c + 1] = -0.2, 0.1  # a slab of the cube: most samples are carved
+    carved = PifuField(deep.model, dmaps, p.frame, 0.9, 0.05, mask=p.mask, silhouette_fill=fill)
+    assert carved.fill_stats["filled_rays"] > 0
+    torch.testing.assert_close(carved._gain, carved._fill_gain(p.mask, fill, skip_carved=False))
+    with pytest.raises(InputError, match="mask"):
+        PifuField(rec.model, maps, p.frame, level, silhouette_fill=0.9)
+
+
 def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
     """`recon digitize` with the shipped model on the shipped image: a watertight mesh
     in the camera's world frame, close to the GT scan."""
@@ -174,15 +240,24 @@ def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
     assert mesh.is_watertight and mesh.volume > 0
     record = json.loads((tmp_path / "s.json").read_text())
     assert record["mask_source"] == "file"
+    # the checkpoint's calibrated settings reach the field, and a fill says what it did
+    from pifu import load_reconstructor
+
+    shipped = load_reconstructor()
+    assert (record["level"], record["depth_margin_m"], record["silhouette_fill"]) == (
+        shipped.level, shipped.depth_margin_m, shipped.silhouette_fill)
+    if shipped.silhouette_fill is not None:
+        assert 0 < record["fill"]["filled_rays"] < record["fill"]["mask_rays"]
     m = evaluate_meshes(mesh, read_mesh(EXAMPLE / "scan.ply"), EvalConfig(normal=False, iou=False, samples=20_000))
     assert m.chamfer_cm < CHAMFER_BOUND_CM, m.chamfer_cm
 
 
-#: The shipped model (stage 5, calibrated level 0.6 and depth margin 8 cm) measured
-#: 3.45 cm on the shipped example at 128^3 (docs/PIFU.md; stage 4 measured 3.05 cm: this
-#: view is one that carving makes worse); the bound leaves room for floating-point
-#: differences between machines. A wrong frame (a flipped or misplaced camera), broken
-#: weights or a lost calibration (4.35 cm at level 0.5 without carving) land above it.
+#: The shipped model (stage 7: level 0.65, depth margin 5 cm, silhouette fill 0.9)
+#: measured 3.21 cm on the shipped example at 128^3 (docs/PIFU.md; stage 6 without the
+#: fill 3.18 cm, stage 4 3.05 cm: this view is one that carving makes worse); the bound
+#: leaves room for floating-point differences between machines. A wrong frame (a flipped
+#: or misplaced camera), broken weights or a lost calibration (4.34 cm at level 0.5
+#: without carving or fill) land above it.
 CHAMFER_BOUND_CM = 4.0
 
 
@@ -292,21 +367,28 @@ def test_level_calibration_writes_a_model_that_digitize_follows(tiny_set, tmp_pa
     from pifu import load
 
     cfg = LevelConfig(views=tiny_set, scans=("stick_000",), levels=(0.5, 0.8), depth_margins_m=(float("inf"), 0.01),
-                      view_step=2, image_resolution=128, resolution=32, output=tmp_path / "level.json",
-                      output_model=tmp_path / "calibrated.safetensors")
+                      silhouette_fills=(0.0, 0.5), view_step=2, image_resolution=128, resolution=32,
+                      output=tmp_path / "level.json", output_model=tmp_path / "calibrated.safetensors")
     assert run_calibrate_level(cfg) == 0
     record = json.loads((tmp_path / "level.json").read_text())
-    assert [(r["level"], r["depth_margin_m"]) for r in record["rows"]] == [(0.5, None), (0.8, None), (0.5, 0.01),
-                                                                          (0.8, 0.01)]
+    assert [(r["level"], r["depth_margin_m"], r["silhouette_fill"]) for r in record["rows"]] == [
+        (lv, m, f) for f in (None, 0.5) for m in (None, 0.01) for lv in (0.5, 0.8)]
     best = min(record["rows"], key=lambda r: r["chamfer_cm_mean"])
-    assert (record["best_level"], record["best_depth_margin_m"]) == (best["level"], best["depth_margin_m"])
+    assert (record["best_level"], record["best_depth_margin_m"], record["best_silhouette_fill"]) == (
+        best["level"], best["depth_margin_m"], best["silhouette_fill"])
     assert len(record["rows"][0]["chamfer_cm"]) == 2
-    # a 1 cm margin carves the shipped model's surfaces: the Chamfer differs from uncarved
+    # a 1 cm margin carves the shipped model's surfaces: the Chamfer differs from uncarved;
+    # filling at half of each ray's maximum adds surface where level 0.8 leaves the mask open
     assert record["rows"][2]["chamfer_cm"] != record["rows"][0]["chamfer_cm"]
+    assert record["rows"][5]["chamfer_cm"] != record["rows"][1]["chamfer_cm"]
     rec = load(tmp_path / "calibrated.safetensors")
-    assert (rec.level, rec.depth_margin_m) == (best["level"], best["depth_margin_m"])
+    assert (rec.level, rec.depth_margin_m, rec.silhouette_fill) == (best["level"], best["depth_margin_m"],
+                                                                   best["silhouette_fill"])
     with pytest.raises(InputError, match="depth_margins_m"):
         run_calibrate_level(LevelConfig(views=tiny_set, scans=("stick_000",), depth_margins_m=(-1.0,),
+                                        output=tmp_path / "bad.json"))
+    with pytest.raises(InputError, match="silhouette_fills"):
+        run_calibrate_level(LevelConfig(views=tiny_set, scans=("stick_000",), silhouette_fills=(1.5,),
                                         output=tmp_path / "bad.json"))
     from pifu import load_reconstructor
 
