@@ -136,8 +136,13 @@ class PifuField(Field):
         else:
             # the last stack's depths, looked up with the features the occupancy comes from
             occ, front, back = (t[0].float() for t in self.model.query_with_depth(self.maps, n[None]))
-            keep &= (n[:, 2] >= front - self._margin) & (n[:, 2] <= back + self._margin)
+            keep &= self._uncarved(n[:, 2], front, back)
         return torch.where(keep, occ, torch.zeros_like(occ))
+
+    def _uncarved(self, z: torch.Tensor, front: torch.Tensor, back: torch.Tensor) -> torch.Tensor:
+        """Whether normalised depths ``z`` lie inside the carving interval of the given
+        predicted ``front`` and ``back`` depths (broadcast against ``z``)."""
+        return (z >= front - self._margin) & (z <= back + self._margin)
 
     @staticmethod
     def fill_grid() -> tuple[torch.Tensor, torch.Tensor]:
@@ -177,8 +182,7 @@ class PifuField(Field):
             occ = torch.zeros(k, FILL_DEPTHS)
             live = torch.ones(k, FILL_DEPTHS, dtype=torch.bool)
             if carve:
-                live = (n[..., 2] >= front[s:s + chunk, None] - self._margin) & \
-                    (n[..., 2] <= back[s:s + chunk, None] + self._margin)
+                live = self._uncarved(n[..., 2], front[s:s + chunk, None], back[s:s + chunk, None])
             if live.any():
                 occ[live] = self.normalized_occupancy(n[live].to(self.device)).cpu()
             ray_max[sy, sx] = occ.max(1).values
