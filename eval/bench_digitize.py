@@ -3,7 +3,9 @@
 Digitizes held-out synthetic views (a single-image set whose scans were never
 trained on) through the public ``pifu`` API with each view's GT mask and camera,
 so every mesh comes out in its scan's world frame, and scores it against the GT
-scan with :mod:`eval.metrics` (Chamfer, P2S, Normal, F-score, IoU). Reports the
+scan with :mod:`eval.metrics` (Chamfer, P2S, Normal, F-score, IoU). The mask can be
+GrabCut's instead of the GT one, and grown or shrunk by a number of pixels: how a
+sloppy matte moves the figures (docs/PIFU.md "Stage 8"). Reports the
 seconds per image (adaptive extraction; dense on the first few images for the
 ratio) and writes ``bench_digitize.json`` and a Chamfer-vs-seconds chart.
 """
@@ -12,13 +14,14 @@ from __future__ import annotations
 
 import platform
 import statistics
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Literal, Optional
 
 from recon.errors import InputError
 
-__all__ = ["BenchDigitizeConfig", "run_bench_digitize", "heldout_images"]
+__all__ = ["BenchDigitizeConfig", "run_bench_digitize", "heldout_images", "offset_mask", "bench_mask"]
 
 
 @dataclass
@@ -44,10 +47,59 @@ class BenchDigitizeConfig:
         default=None,
         metadata={"help": "silhouette fill fraction (default: the checkpoint's calibrated fraction, else none; 0: none)"},
     )
+    silhouette_fill_floor: Optional[float] = field(
+        default=None,
+        metadata={"help": "occupancy a masked ray must exceed to be filled (default: the checkpoint's floor, else 0)"},
+    )
+    mask_source: Literal["gt", "grabcut"] = field(
+        default="gt",
+        metadata={"help": "the subject mask each view is digitized with: the view's GT mask, or GrabCut on the image "
+                          "(the fallback for plain RGB)"},
+    )
+    mask_offset_px: int = field(
+        default=0,
+        metadata={"help": "grow (> 0) or shrink (< 0) that mask by this many pixels of the fed image (a disk), to "
+                          "measure a sloppy matte"},
+    )
     dense_images: int = field(default=2, metadata={"help": "also extract the first N images densely (slow) for the ratio"})
     device: str = field(default="cpu", metadata={"help": "cpu or cuda"})
     keep_meshes: bool = field(default=False, metadata={"help": "write each mesh to OUTPUT_DIR/meshes"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+
+
+def offset_mask(mask, pixels: int):
+    """``mask`` (H, W) bool grown (``pixels`` > 0) or shrunk (< 0) by a disk of that
+    radius; an empty result is returned as it is (the digitizer refuses it by name)."""
+    import cv2
+    import numpy as np
+
+    if pixels == 0:
+        return mask
+    r = abs(int(pixels))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    disk = (yy**2 + xx**2 <= r * r).astype(np.uint8)  # cv2's MORPH_ELLIPSE reaches past r at (1, r)
+    op = cv2.dilate if pixels > 0 else cv2.erode
+    return op(mask.astype(np.uint8), disk, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+
+
+def bench_mask(item: dict, source: str, offset_px: int):
+    """``(mask, iou)``: the (H, W) bool mask a view is digitized with (its GT mask, or
+    GrabCut on its image; then offset) and its IoU with the GT mask."""
+    import numpy as np
+
+    from pifu.image import grabcut_mask, read_image, read_mask
+
+    rgb, _ = read_image(item["image"])
+    gt = read_mask(item["mask"], rgb.shape[:2])
+    if source == "gt":
+        m = gt
+    elif source == "grabcut":
+        m = grabcut_mask(rgb)
+    else:
+        raise InputError(f"mask_source: expected gt or grabcut, got {source!r}")
+    m = offset_mask(m, offset_px)
+    union = int((m | gt).sum())
+    return m, (float((m & gt).sum()) / union if union else 0.0)
 
 
 def heldout_images(root: Path, resolution: int, scans: int, views_per_scan: int) -> list[dict]:
@@ -117,27 +169,35 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     json_path = check_output_path(out / "bench_digitize.json", force=cmd.force, suffixes=(".json",))
     chart_path = check_output_path(out / "bench_digitize.png", force=cmd.force, suffixes=(".png",))
     items = heldout_images(cmd.views, cmd.image_resolution, cmd.scans, cmd.views_per_scan)
+    if cmd.mask_source not in ("gt", "grabcut"):
+        raise InputError(f"mask_source: expected gt or grabcut, got {cmd.mask_source!r}")
     rec = pifu.load_reconstructor(cmd.checkpoint, cmd.device)
     eval_cfg = EvalConfig()
     gts: dict = {}
-    rows, margin, fill = [], None, None
+    rows, margin, fill, floor = [], None, None, None
     from tqdm import tqdm
 
     for k, it in enumerate(tqdm(items, desc="digitizing", unit="image")):
         cam = load_camera(it["camera"])
+        plain = cmd.mask_source == "gt" and cmd.mask_offset_px == 0
+        t_mask = time.perf_counter()  # GrabCut's seconds are not in the digitize record's: the mask is passed in
+        mask, mask_iou = (it["mask"], 1.0) if plain else bench_mask(it, cmd.mask_source, cmd.mask_offset_px)
+        t_mask = time.perf_counter() - t_mask
         modes = [False] + ([True] if k < cmd.dense_images else [])
         for dense in modes:
-            mesh, record = rec.digitize(it["image"], it["mask"], cam,
+            mesh, record = rec.digitize(it["image"], mask, cam,
                                         extract=ExtractConfig(resolution=cmd.resolution, dense=dense), colors=False,
                                         level=cmd.level, depth_margin_m=cmd.depth_margin_m,
-                                        silhouette_fill=cmd.silhouette_fill)
+                                        silhouette_fill=cmd.silhouette_fill,
+                                        silhouette_fill_floor=cmd.silhouette_fill_floor)
             if it["scan"] not in gts:
                 gts[it["scan"]] = read_mesh(it["gt"])
             m = evaluate_meshes(mesh, gts[it["scan"]], eval_cfg)
             if cmd.keep_meshes and not dense:
                 (out / "meshes").mkdir(exist_ok=True)
                 write_mesh(mesh, out / "meshes" / f"{it['scan']}_{it['view']}.ply", force=cmd.force)
-            margin, fill = record["depth_margin_m"], record["silhouette_fill"]  # one setting for every image
+            # one setting for every image
+            margin, fill, floor = record["depth_margin_m"], record["silhouette_fill"], record["silhouette_fill_floor"]
             rows.append({
                 "scan": it["scan"], "view": it["view"], "pose": it["pose"], "mode": "dense" if dense else "adaptive",
                 "seconds": record["seconds"]["total"], "seconds_by_stage": record["seconds"],
@@ -147,7 +207,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
                 "fscore": {str(t): v for t, v in m.fscore.items()},
                 "watertight": record["watertight"], "faces": record["faces"],
                 "facing_error_deg": _facing_error_deg(record, cam),
-                "fill": record["fill"],
+                "fill": record["fill"], "mask_iou": mask_iou, "mask_seconds": t_mask,
             })
     ada = [r for r in rows if r["mode"] == "adaptive"]
     den = [r for r in rows if r["mode"] == "dense"]
@@ -163,6 +223,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "p2s_cm": stat(ada, "p2s_cm"),
         "normal": stat(ada, "normal"),
         "iou": stat(ada, "iou"),
+        "mask_iou": stat(ada, "mask_iou"),  # of the mask digitized with, against the GT mask
         "seconds_per_image": stat(ada, "seconds"),
         "watertight_fraction": float(np.mean([r["watertight"] for r in ada])),
         "facing_error_deg": stat(ada, "facing_error_deg"),  # None for a model without facing
@@ -192,6 +253,9 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "level": rec.level if cmd.level is None else cmd.level,
         "depth_margin_m": margin,
         "silhouette_fill": fill,
+        "silhouette_fill_floor": floor,
+        "mask_source": cmd.mask_source,
+        "mask_offset_px": cmd.mask_offset_px,
         "image_resolution": cmd.image_resolution,
         "machine": {"cpu": platform.processor() or platform.machine(), "device": cmd.device},
         "summary": summary,
@@ -201,7 +265,8 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     _chart(rows, chart_path)
     s = summary
     print(
-        f"{s['images']} images of {s['scans']} held-out scans: Chamfer {s['chamfer_cm']['mean']:.2f} cm "
+        f"{s['images']} images of {s['scans']} held-out scans ({cmd.mask_source} masks, offset {cmd.mask_offset_px} px, "
+        f"mask IoU {s['mask_iou']['mean']:.3f}): Chamfer {s['chamfer_cm']['mean']:.2f} cm "
         f"(median {s['chamfer_cm']['median']:.2f}), P2S {s['p2s_cm']['mean']:.2f} cm, normal {s['normal']['mean']:.4f}; "
         f"{s['seconds_per_image']['median']:.2f} s per image (median, adaptive {cmd.resolution}^3)"
     )

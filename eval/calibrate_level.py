@@ -12,7 +12,12 @@ A model with depth maps can also carve its occupancy to its predicted depth inte
 candidates (``inf``: no carving), the pair with the lowest Chamfer wins, and the
 calibrated model carries its margin as ``extraction_depth_margin_m``. Likewise
 ``--silhouette-fills`` adds silhouette fill fractions (``pifu.digitize``; 0: no fill),
-carried as ``extraction_silhouette_fill``.
+carried as ``extraction_silhouette_fill``, and ``--silhouette-fill-floors`` the
+occupancy a masked ray must exceed to be filled, carried as
+``extraction_silhouette_fill_floor``. The floor guards against sloppy mattes, which
+the exact validation masks are not: score its candidates on the exact masks and on
+grown ones (``--mask-offset-px``) with the other settings fixed, then calibrate those
+on the exact masks with the chosen floor (docs/PIFU.md "Stage 8").
 """
 
 from __future__ import annotations
@@ -42,6 +47,16 @@ class LevelConfig:
         default=(0.0,),
         metadata={"help": "candidate silhouette fill fractions, each tried with every level and margin (0: no fill)"},
     )
+    silhouette_fill_floors: tuple[float, ...] = field(
+        default=(0.0,),
+        metadata={"help": "candidate occupancies a masked ray must exceed to be filled, each tried with every fill "
+                          "(score them on exact and grown masks, --mask-offset-px: docs/PIFU.md \"Stage 8\")"},
+    )
+    mask_offset_px: int = field(
+        default=0,
+        metadata={"help": "grow (> 0) or shrink (< 0) every validation mask by this many pixels (a disk): a sloppy "
+                          "matte, to choose the fill floor on"},
+    )
     view_step: int = field(default=4, metadata={"help": "use every N-th view of each scan (yaw order)"})
     image_resolution: int = field(default=256, metadata={"help": "which rendered size to feed"})
     resolution: int = field(default=128, metadata={"help": "extraction resolution"})
@@ -68,9 +83,13 @@ def run_calibrate_level(cmd: LevelConfig) -> int:
         raise InputError(f"depth_margins_m: expected margins >= 0 m (inf: no carving), got {list(cmd.depth_margins_m)}")
     if not cmd.silhouette_fills or any(not 0 <= f <= 1 for f in cmd.silhouette_fills):
         raise InputError(f"silhouette_fills: expected fractions in [0, 1] (0: no fill), got {list(cmd.silhouette_fills)}")
+    if not cmd.silhouette_fill_floors or any(not 0 <= f < 1 for f in cmd.silhouette_fill_floors):
+        raise InputError(f"silhouette_fill_floors: expected occupancies in [0, 1), got {list(cmd.silhouette_fill_floors)}")
     # JSON has no inf: "no carving" is recorded as null, as the checkpoint carries it; so is "no fill"
     margins = [None if m == float("inf") else float(m) for m in cmd.depth_margins_m]
-    fills = [None if f == 0 else float(f) for f in cmd.silhouette_fills]
+    # a floor only means something with a fill: "no fill" is tried once
+    fills = [(None, None) if f == 0 else (float(f), float(floor))
+             for f in dict.fromkeys(cmd.silhouette_fills) for floor in (cmd.silhouette_fill_floors if f else (0.0,))]
     items = []
     for scan in cmd.scans:
         folder = Path(cmd.views) / scan
@@ -87,44 +106,64 @@ def run_calibrate_level(cmd: LevelConfig) -> int:
     r = cmd.image_resolution
     gts = {folder: read_mesh(folder / "scan.ply") for folder, _ in items}
     rows = []
-    for fill in fills:
+    masks = {}
+    if cmd.mask_offset_px:
+        from pifu.image import read_image, read_mask
+
+        from .bench_digitize import offset_mask
+
+        for _, v in items:
+            shape = read_image(v / f"rgb_{r}.png")[0].shape[:2]
+            masks[v] = offset_mask(read_mask(v / f"mask_{r}.png", shape), cmd.mask_offset_px)
+    for fill, floor in fills:
         for margin in margins:
             setting = ("no carving" if margin is None else f"margin {margin:g} m") + \
-                ("" if fill is None else f", fill {fill:g}")
+                ("" if fill is None else f", fill {fill:g}") + (f" (floor {floor:g})" if floor else "")
             for level in cmd.levels:
                 ch = []
                 for folder, v in items:
-                    mesh, _ = rec.digitize(v / f"rgb_{r}.png", v / f"mask_{r}.png",
+                    mesh, _ = rec.digitize(v / f"rgb_{r}.png", masks.get(v, v / f"mask_{r}.png"),
                                            load_camera(v / f"camera_{r}.json"),
                                            extract=ExtractConfig(resolution=cmd.resolution), colors=False,
                                            level=level, depth_margin_m=float("inf") if margin is None else margin,
-                                           silhouette_fill=0.0 if fill is None else fill)
+                                           silhouette_fill=0.0 if fill is None else fill,
+                                           silhouette_fill_floor=floor or 0.0)
                     ch.append(evaluate_meshes(mesh, gts[folder],
                                               EvalConfig(normal=False, iou=False, samples=20_000)).chamfer_cm)
                 rows.append({"level": level, "depth_margin_m": margin, "silhouette_fill": fill,
+                             "silhouette_fill_floor": floor,
                              "chamfer_cm_mean": statistics.mean(ch), "chamfer_cm": ch})
                 print(f"level {level:g}, {setting}: Chamfer {statistics.mean(ch):.3f} cm over {len(ch)} views")
     best = min(rows, key=lambda row: row["chamfer_cm_mean"])
     record = {"metrics_definition": DEFINITION_VERSION, "checkpoint": str(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT),
-              "scans": list(cmd.scans), "views": len(items), "resolution": cmd.resolution, "rows": rows,
+              "scans": list(cmd.scans), "views": len(items), "resolution": cmd.resolution,
+              "mask_offset_px": cmd.mask_offset_px, "rows": rows,
               "best_level": best["level"], "best_depth_margin_m": best["depth_margin_m"],
-              "best_silhouette_fill": best["silhouette_fill"]}
+              "best_silhouette_fill": best["silhouette_fill"],
+              "best_silhouette_fill_floor": best["silhouette_fill_floor"]}
     write_json(record, cmd.output, force=cmd.force)
     what = f"level {best['level']:g}" + ("" if best["depth_margin_m"] is None else f", depth margin {best['depth_margin_m']:g} m") \
-        + ("" if best["silhouette_fill"] is None else f", silhouette fill {best['silhouette_fill']:g}")
+        + ("" if best["silhouette_fill"] is None else f", silhouette fill {best['silhouette_fill']:g}") \
+        + ("" if not best["silhouette_fill_floor"] else f" (floor {best['silhouette_fill_floor']:g})")
     print(f"best {what} (Chamfer {best['chamfer_cm_mean']:.3f} cm); wrote {cmd.output}")
     if cmd.output_model is not None:
         cfg, info = read_model_info(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT)
-        info = {k: v for k, v in info.items() if k not in ("extraction_depth_margin_m", "extraction_silhouette_fill")}
+        info = {k: v for k, v in info.items() if k not in ("extraction_depth_margin_m", "extraction_silhouette_fill",
+                                                            "extraction_silhouette_fill_floor")}
         info["extraction_level"] = best["level"]
         if best["depth_margin_m"] is not None:
             info["extraction_depth_margin_m"] = best["depth_margin_m"]
         if best["silhouette_fill"] is not None:
             info["extraction_silhouette_fill"] = best["silhouette_fill"]
+            if best["silhouette_fill_floor"]:
+                info["extraction_silhouette_fill_floor"] = best["silhouette_fill_floor"]
         info["extraction_level_calibration"] = {
             "scans": list(cmd.scans), "views": len(items), "resolution": cmd.resolution,
+            "mask_offset_px": cmd.mask_offset_px,
             "chamfer_cm": [{"level": r_["level"], "depth_margin_m": r_["depth_margin_m"],
-                            "silhouette_fill": r_["silhouette_fill"], "mean": r_["chamfer_cm_mean"]} for r_ in rows],
+                            "silhouette_fill": r_["silhouette_fill"],
+                            "silhouette_fill_floor": r_["silhouette_fill_floor"], "mean": r_["chamfer_cm_mean"]}
+                           for r_ in rows],
         }
         save_model(cmd.output_model, rec.model, cfg, info)
         print(f"wrote {cmd.output_model} with {what}")

@@ -32,6 +32,13 @@ where the occupancy is at least ``f`` times the ray's maximum, i.e. at the depth
 network finds most likely. Rays that reach ``level / f`` are left as they are; points
 outside the mask are never changed. The fraction is calibrated with the level and the
 margin and carried by the checkpoint as ``extraction_silhouette_fill``.
+
+The fill trusts the mask. A sloppy matte (GrabCut taking in background, a dilated
+mask) has rays beside the body where the network finds little occupancy, and the fill
+would grow surface on all of them. With a floor, a ray whose maximum does not exceed it
+is not filled: the mask is taken to be wrong there. The floor is chosen on exact and
+grown masks together (docs/PIFU.md "Stage 8") and carried as
+``extraction_silhouette_fill_floor``.
 """
 
 from __future__ import annotations
@@ -79,6 +86,13 @@ def _check_depth_margin(depth_margin_m: float | None, model: PixelAlignedIF) -> 
     return float(depth_margin_m)
 
 
+def _check_fill_floor(floor: float) -> float:
+    if not 0 <= floor < 1:
+        raise InputError(f"silhouette_fill_floor: expected an occupancy in [0, 1) below which a ray is not filled "
+                         f"(0: fill every ray with some occupancy), got {floor}")
+    return float(floor)
+
+
 def _check_silhouette_fill(fill: float | None, mask) -> float | None:
     """The fill fraction to use (None: no fill; 0 means none too)."""
     if fill is None or fill == 0:
@@ -98,11 +112,12 @@ class PifuField(Field):
     ``depth_margin_m`` (a model with depth maps), so are points more than that margin
     in front of the predicted front depth or behind the predicted back depth. With
     ``silhouette_fill`` and ``mask`` (the subject's (S, S) mask over the network's
-    crop), rays through the mask that stay below the level are filled (module doc)."""
+    crop), rays through the mask that stay below the level are filled, unless their
+    maximum is at most ``silhouette_fill_floor`` (module doc)."""
 
     def __init__(self, model: PixelAlignedIF, maps: list[torch.Tensor], frame: ViewFrame, level: float = 0.5,
                  depth_margin_m: float | None = None, *, mask: np.ndarray | None = None,
-                 silhouette_fill: float | None = None) -> None:
+                 silhouette_fill: float | None = None, silhouette_fill_floor: float = 0.0) -> None:
         lo, hi = frame.camera_bounds()
         if not 0.0 < level < 1.0:
             raise InputError(f"level: expected an occupancy level in (0, 1), got {level}")
@@ -116,8 +131,10 @@ class PifuField(Field):
         # normalised z is camera z times a[2] (> 0) plus an offset: the margin in those units
         self._margin = None if self.depth_margin_m is None else self.depth_margin_m * float(a[2])
         self.silhouette_fill = _check_silhouette_fill(silhouette_fill, mask)
+        self.silhouette_fill_floor = _check_fill_floor(silhouette_fill_floor)
         self.fill_stats: dict | None = None
-        self._gain = None if self.silhouette_fill is None else self._fill_gain(mask, self.silhouette_fill)
+        self._gain = None if self.silhouette_fill is None else self._fill_gain(mask, self.silhouette_fill,
+                                                                              self.silhouette_fill_floor)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         n = points.to(self.device, torch.float32) * self._a + self._b
@@ -152,15 +169,15 @@ class PifuField(Field):
         return xy, torch.linspace(-1.0, 1.0, FILL_DEPTHS)
 
     @torch.no_grad()
-    def _fill_gain(self, mask: np.ndarray, fill: float, skip_carved: bool = True) -> torch.Tensor:
-        """The gain (1, 1, FILL_GRID, FILL_GRID) that fills the mask's rays (module doc).
-        With carving, the network is queried only at the samples inside each ray's
-        carving interval (the rest are zero anyway: ``skip_carved=False``, the
-        reference, queries them all)."""
+    def ray_maxima(self, mask: np.ndarray, skip_carved: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(inside, ray_max)``, both (FILL_GRID, FILL_GRID): which rays of the fill grid
+        pass through ``mask`` (S, S) bool over the network's crop, and the largest
+        normalised occupancy along each (0 for the rays outside). With carving, the
+        network is queried only at the samples inside each ray's carving interval (the
+        rest are zero anyway: ``skip_carved=False``, the reference, queries them all)."""
         mask = np.asarray(mask)
         if mask.ndim != 2 or mask.shape[0] != mask.shape[1]:
             raise InputError(f"mask: expected a square (S, S) mask over the network's crop, got shape {mask.shape}")
-        t0 = time.perf_counter()
         xy, zs = self.fill_grid()
         gy, gx = torch.meshgrid(xy, xy, indexing="ij")
         m = torch.from_numpy(mask.astype(np.float32))[None, None].to(self.device)
@@ -186,12 +203,21 @@ class PifuField(Field):
             if live.any():
                 occ[live] = self.normalized_occupancy(n[live].to(self.device)).cpu()
             ray_max[sy, sx] = occ.max(1).values
-        # a ray with no occupancy at all (carved away, or nothing there) has no depth to fill at
-        low = inside & (ray_max < self.level / fill) & (ray_max > 0)
+        return inside, ray_max
+
+    def _fill_gain(self, mask: np.ndarray, fill: float, floor: float = 0.0, skip_carved: bool = True) -> torch.Tensor:
+        """The gain (1, 1, FILL_GRID, FILL_GRID) that fills the mask's rays (module doc):
+        those whose maximum lies above ``floor`` and below ``level / fill``."""
+        t0 = time.perf_counter()
+        inside, ray_max = self.ray_maxima(mask, skip_carved)
+        # a ray with no occupancy at all (carved away, or nothing there) has no depth to fill at;
+        # one below the floor is taken for a mask that is wrong there
+        low = inside & (ray_max < self.level / fill) & (ray_max > floor)
         gain = torch.ones(FILL_GRID, FILL_GRID)
         gain[low] = self.level / (fill * ray_max[low])
         self.fill_stats = {"mask_rays": int(inside.sum()), "filled_rays": int(low.sum()),
                            "empty_rays": int((inside & (ray_max <= 0)).sum()),
+                           "below_floor_rays": int((inside & (ray_max > 0) & (ray_max <= floor)).sum()),
                            "seconds": time.perf_counter() - t0}
         return gain[None, None].to(self.device)
 
@@ -293,31 +319,45 @@ class Reconstructor:
         f = self.info.get("extraction_silhouette_fill")
         return None if f is None else float(f)
 
+    @property
+    def silhouette_fill_floor(self) -> float:
+        """The occupancy a masked ray must exceed to be filled (module docstring): the
+        checkpoint's ``extraction_silhouette_fill_floor`` if it has one, else 0."""
+        return float(self.info.get("extraction_silhouette_fill_floor", 0.0))
+
     @torch.no_grad()
     def field(self, prepared: PreparedImage, level: float | None = None,
-              depth_margin_m: float | None = None, silhouette_fill: float | None = None) -> PifuField:
-        """The occupancy field of one prepared image; ``level``, ``depth_margin_m`` and
-        ``silhouette_fill`` default to :attr:`level`, :attr:`depth_margin_m` (``inf``: no
-        carving) and :attr:`silhouette_fill` (0: no fill)."""
+              depth_margin_m: float | None = None, silhouette_fill: float | None = None,
+              silhouette_fill_floor: float | None = None) -> PifuField:
+        """The occupancy field of one prepared image; ``level``, ``depth_margin_m``,
+        ``silhouette_fill`` and ``silhouette_fill_floor`` default to :attr:`level`,
+        :attr:`depth_margin_m` (``inf``: no carving), :attr:`silhouette_fill` (0: no fill)
+        and :attr:`silhouette_fill_floor`."""
         img = prepared.image[None].to(self.device)
         if self.device.type == "cpu" and self.config.encoder.channels >= 64:  # as in training (pifu.train)
             img = img.contiguous(memory_format=torch.channels_last)
         maps = self.model.encode(img)
         return PifuField(self.model, maps, prepared.frame, self.level if level is None else level,
                          self.depth_margin_m if depth_margin_m is None else depth_margin_m, mask=prepared.mask,
-                         silhouette_fill=self.silhouette_fill if silhouette_fill is None else silhouette_fill)
+                         silhouette_fill=self.silhouette_fill if silhouette_fill is None else silhouette_fill,
+                         silhouette_fill_floor=(self.silhouette_fill_floor if silhouette_fill_floor is None
+                                                else silhouette_fill_floor))
 
-    def digitize(self, image: str | Path, mask: str | Path | None = None, camera=None, *,
+    def digitize(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
                  extract=None, post=None, colors: bool = True, subject_depth_m: float | None = None,
                  subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, level: float | None = None,
-                 depth_margin_m: float | None = None, silhouette_fill: float | None = None):
-        """Image file → (mesh in the world frame, record). ``extract``: an
+                 depth_margin_m: float | None = None, silhouette_fill: float | None = None,
+                 silhouette_fill_floor: float | None = None):
+        """Image file → (mesh in the world frame, record). ``mask``: a mask file, or an
+        (H, W) array of the image's size (default: the image's alpha, else GrabCut; see
+        :func:`pifu.image.load_subject`). ``extract``: an
         :class:`recon.extract.ExtractConfig` (default: adaptive, 256); ``post``: a
         :class:`recon.post.PostConfig` (default: keep the largest component); ``level``:
         the occupancy level (default: :attr:`level`); ``depth_margin_m``: the depth
         carving margin (default: :attr:`depth_margin_m`; ``inf``: no carving);
         ``silhouette_fill``: the fill fraction (default: :attr:`silhouette_fill`; 0: no
-        fill). For a
+        fill); ``silhouette_fill_floor``: the occupancy a ray must exceed to be filled
+        (default: :attr:`silhouette_fill_floor`). For a
         model with ``facing`` the record's ``facing`` holds where it believes the
         subject faces: a unit vector in the image camera's axes and a turntable yaw
         (``yaw_deg``; 0: facing the camera, ±180: its back to it)."""
@@ -329,7 +369,7 @@ class Reconstructor:
         prepared = prepare_image(loaded, self.config, camera, subject_depth_m=subject_depth_m,
                                  subject_size_m=subject_size_m)
         t_prep = time.perf_counter()
-        fld = self.field(prepared, level, depth_margin_m, silhouette_fill)
+        fld = self.field(prepared, level, depth_margin_m, silhouette_fill, silhouette_fill_floor)
         t_enc = time.perf_counter()
         result = Extractor(extract or ExtractConfig(resolution=256)).extract(fld)
         t_ext = time.perf_counter()
@@ -348,6 +388,7 @@ class Reconstructor:
             "level": fld.level,
             "depth_margin_m": fld.depth_margin_m,
             "silhouette_fill": fld.silhouette_fill,
+            "silhouette_fill_floor": fld.silhouette_fill_floor,
             "fill": fld.fill_stats,
             "extraction": result.stats.to_dict(),
             "seconds": {"prepare": t_prep - t0, "encode": t_enc - t_prep, "extract": t_ext - t_enc,

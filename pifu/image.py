@@ -20,6 +20,7 @@ __all__ = [
     "read_mask",
     "load_subject",
     "grabcut_mask",
+    "mask_from_array",
     "subject_box",
     "crop_square",
     "to_network_input",
@@ -35,7 +36,7 @@ MAX_IMAGE_SIDE = 4096
 class LoadedImage:
     rgb: np.ndarray  # (H, W, 3) float32 [0, 1]
     mask: np.ndarray  # (H, W) bool
-    mask_source: str  # "file", "alpha" or "grabcut"
+    mask_source: str  # "file", "array", "alpha" or "grabcut"
     downscale: float  # original side / loaded side (1 when not downscaled)
     notes: list[str]
     original_size: tuple[int, int] = (0, 0)  # (width, height) of the file
@@ -95,7 +96,9 @@ def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
 def grabcut_mask(rgb: np.ndarray, box_fraction: float = 0.9, iterations: int = 5) -> np.ndarray:
     """Classical foreground segmentation (OpenCV GrabCut seeded by a centred box covering
     ``box_fraction`` of the image): the fallback for plain RGB without a mask. It assumes
-    the person is roughly centred and apart from the background; check the result."""
+    the person is roughly centred and apart from the background; check the result (on the
+    held-out views' gradient backgrounds it takes in background on some views:
+    docs/PIFU.md "Stage 8"). Deterministic: it reseeds OpenCV's random generator."""
     import cv2
 
     h, w = rgb.shape[:2]
@@ -104,6 +107,10 @@ def grabcut_mask(rgb: np.ndarray, box_fraction: float = 0.9, iterations: int = 5
     img8 = (np.clip(rgb, 0, 1)[..., ::-1] * 255 + 0.5).astype(np.uint8)
     mask = np.zeros((h, w), np.uint8)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    # GrabCut's k-means start draws from OpenCV's global generator: without a fixed seed
+    # the same image gives another mask on another call (IoU 0.69 instead of 0.997 on a
+    # held-out view)
+    cv2.setRNGSeed(0)
     cv2.grabCut(img8, mask, rect, bgd, fgd, iterations, cv2.GC_INIT_WITH_RECT)
     fg = (mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)
     # keep the largest connected component: GrabCut leaves specks of background
@@ -113,8 +120,20 @@ def grabcut_mask(rgb: np.ndarray, box_fraction: float = 0.9, iterations: int = 5
     return labels == (1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])))
 
 
-def load_subject(image: str | Path, mask: str | Path | None = None, *, max_side: int = MAX_IMAGE_SIDE) -> LoadedImage:
-    """Read an image and its subject mask: from ``mask`` if given, else the image's alpha
+def mask_from_array(mask, shape: tuple[int, int]) -> np.ndarray:
+    """A mask given as an array: (H, W) of ``shape``, bool or numbers (> 0.5 = subject)."""
+    m = np.asarray(mask)
+    if m.ndim != 2 or m.shape != tuple(shape):
+        raise InputError(f"mask array: expected the image's size, shape {tuple(shape)} (H, W), got shape {m.shape}")
+    if m.dtype != bool and not np.issubdtype(m.dtype, np.number):
+        raise InputError(f"mask array: expected bool or numbers (> 0.5 = subject), got dtype {m.dtype}")
+    return m.astype(bool) if m.dtype == bool else m > 0.5
+
+
+def load_subject(image: str | Path, mask: str | Path | np.ndarray | None = None, *,
+                 max_side: int = MAX_IMAGE_SIDE) -> LoadedImage:
+    """Read an image and its subject mask: from ``mask`` if given (a file, or an (H, W)
+    array of the image's size: bool, or numbers > 0.5 = subject), else the image's alpha
     channel, else :func:`grabcut_mask`. Images larger than ``max_side`` are downscaled
     (with a note). Raises :class:`InputError` for unreadable files, mismatched sizes and
     an empty mask."""
@@ -124,7 +143,10 @@ def load_subject(image: str | Path, mask: str | Path | None = None, *, max_side:
     rgb, alpha = read_image(image)
     notes: list[str] = []
     h, w = rgb.shape[:2]
-    if mask is not None:
+    if isinstance(mask, np.ndarray):
+        m = mask_from_array(mask, (h, w))
+        source = "array"
+    elif mask is not None:
         m = read_mask(mask, (h, w))
         source = "file"
     elif alpha is not None:
@@ -147,7 +169,7 @@ def load_subject(image: str | Path, mask: str | Path | None = None, *, max_side:
         m = grabcut_mask(rgb)
         notes.append(f"image {image}: no mask or alpha channel; the subject was segmented by GrabCut")
     if not m.any():
-        where = {"file": f"mask {mask}", "alpha": f"the alpha channel of {image}", "grabcut": f"GrabCut on {image}"}[source]
+        where = {"file": f"mask {mask}", "array": "the mask array", "alpha": f"the alpha channel of {image}", "grabcut": f"GrabCut on {image}"}[source]
         raise InputError(f"no person found: {where} is empty (expected a subject mask with some pixels set)")
     return LoadedImage(rgb.astype(np.float32), m, source, factor, notes, (w, h))
 

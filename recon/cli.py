@@ -309,6 +309,11 @@ class DigitizeCommand:
                           "occupancy is at least this fraction of the ray's maximum (default: the checkpoint's "
                           "calibrated fraction, else none; 0: none)"},
     )
+    silhouette_fill_floor: Optional[float] = field(
+        default=None,
+        metadata={"help": "do not fill a masked ray whose occupancy never exceeds this: the mask is taken to be wrong "
+                          "there (a sloppy matte; default: the checkpoint's floor, else 0)"},
+    )
     colors: bool = field(default=True, metadata={"help": "vertex colours sampled from the image (front projection)"})
     subject_size_m: float = field(
         default=1.7, metadata={"help": "without a camera: the larger side of the subject's mask box in metres"}
@@ -365,7 +370,7 @@ class DigitizeCommand:
                 img, mask, camera, extract=ExtractConfig(resolution=self.resolution, dense=self.dense),
                 post=self.post, colors=self.colors, subject_depth_m=self.subject_depth_m,
                 subject_size_m=self.subject_size_m, level=self.level, depth_margin_m=self.depth_margin_m,
-                silhouette_fill=self.silhouette_fill,
+                silhouette_fill=self.silhouette_fill, silhouette_fill_floor=self.silhouette_fill_floor,
             )
             write_mesh(mesh, out, force=self.force)
             record["output"] = str(out)

@@ -60,6 +60,30 @@ def test_mask_sources(tmp_path):
     assert c.mask_source == "grabcut" and any("GrabCut" in n for n in c.notes)
     iou = (c.mask & mask).sum() / (c.mask | mask).sum()
     assert iou > 0.8
+    d = load_subject(tmp_path / "rgb.png", mask.astype(np.float32) * 0.9)  # an array: > 0.5 is the subject
+    assert d.mask_source == "array" and (d.mask == mask).all()
+    with pytest.raises(InputError, match=r"mask array: expected the image's size, shape \(120, 90\)"):
+        load_subject(tmp_path / "rgb.png", mask[:, :45])
+    with pytest.raises(InputError, match="no person found: the mask array is empty"):
+        load_subject(tmp_path / "rgb.png", np.zeros_like(mask))
+
+
+def test_grabcut_gives_one_mask_per_image():
+    """GrabCut starts from a random k-means split; on this noisy figure over a gradient the
+    mask depends on OpenCV's generator, which the fallback reseeds: one image, one mask."""
+    h, w = 120, 90
+    yy, xx = np.mgrid[0:h, 0:w]
+    rng = np.random.default_rng(1)
+    figure = ((xx - w / 2) ** 2 / (0.18 * w) ** 2 + (yy - h / 2) ** 2 / (0.4 * h) ** 2) < 1
+    background = np.stack([0.2 + 0.6 * xx / w, 0.3 + 0.4 * yy / h, 0.8 - 0.5 * xx / w], -1)
+    img = np.where(figure[..., None], rng.uniform(0, 1, (h, w, 3)), background) + rng.normal(0, 0.05, (h, w, 3))
+    img = np.clip(img, 0, 1).astype(np.float32)
+    masks = []
+    for seed in (0, 1, 2, 3):
+        cv2.setRNGSeed(seed)  # whatever ran before
+        masks.append(grabcut_mask(img))
+    assert all((m == masks[0]).all() for m in masks)
+    assert (masks[0] & figure).sum() / (masks[0] | figure).sum() > 0.8
 
 
 def test_grayscale_and_16_bit_images(tmp_path):
@@ -206,6 +230,21 @@ def test_silhouette_fill_lifts_every_masked_ray_to_the_level(tmp_path, tiny_mode
     corner = torch.tensor([[0, 0]])
     torch.testing.assert_close(rays(filled, corner), rays(plain, corner))
     assert 0 < filled.fill_stats["filled_rays"] < filled.fill_stats["mask_rays"]
+    # a floor: the low rays whose maximum does not exceed it are left as they are (the
+    # mask is taken to be wrong there); the others are lifted as before
+    floor = float(ray_max[low].median())
+    floored = PifuField(rec.model, maps, p.frame, level, mask=p.mask, silhouette_fill=fill,
+                        silhouette_fill_floor=floor)
+    kept = low & (ray_max <= floor)
+    assert 0 < kept.sum() < low.sum()
+    after_floor = rays(floored, inside)
+    torch.testing.assert_close(after_floor[kept], before[kept])
+    torch.testing.assert_close(after_floor[low & ~kept], after[low & ~kept])
+    torch.testing.assert_close(after_floor[~low], before[~low])
+    assert floored.fill_stats["below_floor_rays"] > 0
+    assert floored.fill_stats["filled_rays"] + floored.fill_stats["below_floor_rays"] == filled.fill_stats["filled_rays"]
+    with pytest.raises(InputError, match="silhouette_fill_floor"):
+        PifuField(rec.model, maps, p.frame, level, mask=p.mask, silhouette_fill=fill, silhouette_fill_floor=1.0)
     assert PifuField(rec.model, maps, p.frame, level, mask=p.mask, silhouette_fill=0).silhouette_fill is None
     with pytest.raises(InputError, match="silhouette_fill"):
         PifuField(rec.model, maps, p.frame, level, mask=p.mask, silhouette_fill=1.5)
@@ -221,6 +260,9 @@ def test_silhouette_fill_lifts_every_masked_ray_to_the_level(tmp_path, tiny_mode
     carved = PifuField(deep.model, dmaps, p.frame, 0.9, 0.05, mask=p.mask, silhouette_fill=fill)
     assert carved.fill_stats["filled_rays"] > 0
     torch.testing.assert_close(carved._gain, carved._fill_gain(p.mask, fill, skip_carved=False))
+    inside_rays, ray_max_carved = carved.ray_maxima(p.mask)
+    torch.testing.assert_close(ray_max_carved, carved.ray_maxima(p.mask, skip_carved=False)[1])
+    assert (ray_max_carved[~inside_rays] == 0).all()
     with pytest.raises(InputError, match="mask"):
         PifuField(rec.model, maps, p.frame, level, silhouette_fill=0.9)
 
@@ -244,8 +286,8 @@ def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
     from pifu import load_reconstructor
 
     shipped = load_reconstructor()
-    assert (record["level"], record["depth_margin_m"], record["silhouette_fill"]) == (
-        shipped.level, shipped.depth_margin_m, shipped.silhouette_fill)
+    assert (record["level"], record["depth_margin_m"], record["silhouette_fill"], record["silhouette_fill_floor"]) == (
+        shipped.level, shipped.depth_margin_m, shipped.silhouette_fill, shipped.silhouette_fill_floor)
     if shipped.silhouette_fill is not None:
         assert 0 < record["fill"]["filled_rays"] < record["fill"]["mask_rays"]
     m = evaluate_meshes(mesh, read_mesh(EXAMPLE / "scan.ply"), EvalConfig(normal=False, iou=False, samples=20_000))
@@ -312,6 +354,7 @@ def test_bench_digitize_end_to_end(tiny_set, tmp_path):
                               scans=1, views_per_scan=2, dense_images=1)
     assert run_bench_digitize(cfg) == 0
     record = json.loads((tmp_path / "bench" / "bench_digitize.json").read_text())
+    assert record["mask_source"] == "gt" and record["summary"]["mask_iou"]["mean"] == 1.0
     assert [r["mode"] for r in record["rows"]] == ["adaptive", "dense", "adaptive"]
     assert record["summary"]["images"] == 2 and record["metrics_definition"] == "recon-metrics/1"
     assert record["summary"]["dense"]["evaluated_fraction_median"] < 1
@@ -324,6 +367,33 @@ def test_bench_digitize_end_to_end(tiny_set, tmp_path):
     assert (tmp_path / "bench" / "bench_digitize.png").stat().st_size > 0
     with pytest.raises(InputError, match="expected 5 scans"):
         run_bench_digitize(BenchDigitizeConfig(views=tiny_set, output_dir=tmp_path / "b2", image_resolution=128, scans=5))
+
+
+def test_bench_masks_grow_shrink_and_segment(tiny_set):
+    """The bench's sloppy mattes: a disk offset grows and shrinks by exactly its radius
+    (a single pixel becomes a disk, a disk loses its rim), and the GrabCut and offset
+    masks report their IoU with the GT mask."""
+    from eval.bench_digitize import bench_mask, heldout_images, offset_mask
+    from pifu.image import read_mask
+
+    dot = np.zeros((21, 21), bool)
+    dot[10, 10] = True
+    grown = offset_mask(dot, 3)
+    yy, xx = np.nonzero(grown)
+    assert np.hypot(yy - 10, xx - 10).max() <= 3 and grown[10, 7] and grown[13, 10] and not grown[13, 12]
+    assert (offset_mask(grown, -3) == dot).all() and offset_mask(dot, 0) is dot
+    it = heldout_images(tiny_set, 128, 1, 1)[0]
+    gt = read_mask(it["mask"], (128, 128))
+    same, iou = bench_mask(it, "gt", 0)
+    assert (same == gt).all() and iou == 1.0
+    fat, iou = bench_mask(it, "gt", 2)
+    assert (fat >= gt).all() and iou == pytest.approx(gt.sum() / fat.sum())
+    thin, iou = bench_mask(it, "gt", -2)
+    assert (thin <= gt).all() and iou == pytest.approx(thin.sum() / gt.sum()) and iou < 1
+    cut, iou = bench_mask(it, "grabcut", 0)
+    assert iou == pytest.approx((cut & gt).sum() / (cut | gt).sum())
+    with pytest.raises(InputError, match="mask_source: expected gt or grabcut"):
+        bench_mask(it, "magic", 0)
 
 
 def test_record_reports_the_predicted_facing(tiny_set, tiny_config, tmp_path):
@@ -367,12 +437,13 @@ def test_level_calibration_writes_a_model_that_digitize_follows(tiny_set, tmp_pa
     from pifu import load
 
     cfg = LevelConfig(views=tiny_set, scans=("stick_000",), levels=(0.5, 0.8), depth_margins_m=(float("inf"), 0.01),
-                      silhouette_fills=(0.0, 0.5), view_step=2, image_resolution=128, resolution=32,
-                      output=tmp_path / "level.json", output_model=tmp_path / "calibrated.safetensors")
+                      silhouette_fills=(0.0, 0.5), silhouette_fill_floors=(0.05,), view_step=2, image_resolution=128,
+                      resolution=32, output=tmp_path / "level.json", output_model=tmp_path / "calibrated.safetensors")
     assert run_calibrate_level(cfg) == 0
     record = json.loads((tmp_path / "level.json").read_text())
     assert [(r["level"], r["depth_margin_m"], r["silhouette_fill"]) for r in record["rows"]] == [
         (lv, m, f) for f in (None, 0.5) for m in (None, 0.01) for lv in (0.5, 0.8)]
+    assert [r["silhouette_fill_floor"] for r in record["rows"]] == [None] * 4 + [0.05] * 4
     best = min(record["rows"], key=lambda r: r["chamfer_cm_mean"])
     assert (record["best_level"], record["best_depth_margin_m"], record["best_silhouette_fill"]) == (
         best["level"], best["depth_margin_m"], best["silhouette_fill"])
@@ -384,6 +455,19 @@ def test_level_calibration_writes_a_model_that_digitize_follows(tiny_set, tmp_pa
     rec = load(tmp_path / "calibrated.safetensors")
     assert (rec.level, rec.depth_margin_m, rec.silhouette_fill) == (best["level"], best["depth_margin_m"],
                                                                    best["silhouette_fill"])
+    assert rec.silhouette_fill_floor == (0.0 if best["silhouette_fill"] is None else 0.05)
+    with pytest.raises(InputError, match="silhouette_fill_floors"):
+        run_calibrate_level(LevelConfig(views=tiny_set, scans=("stick_000",), silhouette_fill_floors=(1.0,),
+                                        output=tmp_path / "bad.json"))
+    # floors chosen on grown masks: each floor is one row, and growing the masks changes the meshes
+    grown = LevelConfig(views=tiny_set, scans=("stick_000",), levels=(0.5,), silhouette_fills=(0.5,),
+                        silhouette_fill_floors=(0.0, 0.05), mask_offset_px=3, view_step=2, image_resolution=128,
+                        resolution=32, output=tmp_path / "grown.json")
+    assert run_calibrate_level(grown) == 0
+    g = json.loads((tmp_path / "grown.json").read_text())
+    assert g["mask_offset_px"] == 3 and [r["silhouette_fill_floor"] for r in g["rows"]] == [0.0, 0.05]
+    exact = next(r for r in record["rows"] if (r["level"], r["depth_margin_m"], r["silhouette_fill"]) == (0.5, None, 0.5))
+    assert g["rows"][1]["chamfer_cm"] != exact["chamfer_cm"]
     with pytest.raises(InputError, match="depth_margins_m"):
         run_calibrate_level(LevelConfig(views=tiny_set, scans=("stick_000",), depth_margins_m=(-1.0,),
                                         output=tmp_path / "bad.json"))
