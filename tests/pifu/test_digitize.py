@@ -294,9 +294,10 @@ def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
     assert m.chamfer_cm < CHAMFER_BOUND_CM, m.chamfer_cm
 
 
-#: The shipped model (stage 7: level 0.65, depth margin 5 cm, silhouette fill 0.9)
-#: measured 3.21 cm on the shipped example at 128^3 (docs/PIFU.md; stage 6 without the
-#: fill 3.18 cm, stage 4 3.05 cm: this view is one that carving makes worse); the bound
+#: The shipped model (stage 8: level 0.65, depth margin 5 cm, silhouette fill 0.9, fill
+#: floor 0.2) measured 3.20 cm on the shipped example at 128^3 (docs/PIFU.md; stage 7
+#: without the floor 3.21 cm, stage 6 without the fill 3.18 cm, stage 4 3.05 cm: this
+#: view is one that carving makes worse); the bound
 #: leaves room for floating-point differences between machines. A wrong frame (a flipped
 #: or misplaced camera), broken weights or a lost calibration (4.34 cm at level 0.5
 #: without carving or fill) land above it.
