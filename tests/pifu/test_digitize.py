@@ -64,6 +64,8 @@ def test_mask_sources(tmp_path):
     assert d.mask_source == "array" and (d.mask == mask).all()
     with pytest.raises(InputError, match=r"mask array: expected the image's size, shape \(120, 90\)"):
         load_subject(tmp_path / "rgb.png", mask[:, :45])
+    with pytest.raises(InputError, match="mask array: expected bool or numbers"):
+        load_subject(tmp_path / "rgb.png", np.full(mask.shape, "x"))
     with pytest.raises(InputError, match="no person found: the mask array is empty"):
         load_subject(tmp_path / "rgb.png", np.zeros_like(mask))
 
