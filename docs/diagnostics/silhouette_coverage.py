@@ -13,10 +13,9 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
-
 import pifu
 from eval.metrics import EvalConfig, evaluate_meshes, point_to_surface_distance, sample_surface
+from pifu.image import read_mask
 from recon.camera import load_camera
 from recon.extract import ExtractConfig
 from recon.io import read_mesh
@@ -39,7 +38,7 @@ def main() -> None:
                                colors=False, level=args.level, depth_margin_m=args.margin)
         gt = read_mesh(Path("data/pifu") / set_name / scan / "scan.ply")
         m = evaluate_meshes(mesh, gt, EvalConfig(normal=False, iou=False))
-        mask = np.asarray(Image.open(vd / "mask_512.png")) > 127
+        mask = read_mask(vd / "mask_512.png", (cam.height, cam.width))
         sil = render(mesh, cam, ("mask",))["mask"]
         missed = mask & ~sil
         spill = sil & ~mask
