@@ -4,8 +4,9 @@ Digitizes held-out synthetic views (a single-image set whose scans were never
 trained on) through the public ``pifu`` API with each view's GT mask and camera,
 so every mesh comes out in its scan's world frame, and scores it against the GT
 scan with :mod:`eval.metrics` (Chamfer, P2S, Normal, F-score, IoU). The mask can be
-GrabCut's instead of the GT one, and grown or shrunk by a number of pixels: how a
-sloppy matte moves the figures (docs/PIFU.md "Stage 8"). Reports the
+GrabCut's instead of the GT one (seeded by a model of the background, or by a box),
+and grown or shrunk by a number of pixels: how a sloppy matte moves the figures
+(docs/PIFU.md "Stage 8" and "Stage 9"). Reports the
 seconds per image (adaptive extraction; dense on the first few images for the
 ratio) and writes ``bench_digitize.json`` and a Chamfer-vs-seconds chart.
 """
@@ -20,6 +21,9 @@ from pathlib import Path
 from typing import Literal, Optional
 
 from recon.errors import InputError
+
+#: ``--mask-source`` choices: the GT mask, the fallback of recon digitize, the box-seeded GrabCut
+MASK_SOURCES = ("gt", "grabcut", "grabcut-box")
 
 __all__ = ["BenchDigitizeConfig", "run_bench_digitize", "heldout_images", "offset_mask", "bench_mask"]
 
@@ -51,10 +55,11 @@ class BenchDigitizeConfig:
         default=None,
         metadata={"help": "occupancy a masked ray must exceed to be filled (default: the checkpoint's floor, else 0)"},
     )
-    mask_source: Literal["gt", "grabcut"] = field(
+    mask_source: Literal["gt", "grabcut", "grabcut-box"] = field(
         default="gt",
-        metadata={"help": "the subject mask each view is digitized with: the view's GT mask, or GrabCut on the image "
-                          "(the fallback for plain RGB)"},
+        metadata={"help": "the subject mask each view is digitized with: the view's GT mask; GrabCut on the image as "
+                          "recon digitize seeds it for plain RGB (a model of the background); or GrabCut seeded by "
+                          "the centred box only (the fallback before stage 9)"},
     )
     mask_offset_px: int = field(
         default=0,
@@ -93,10 +98,10 @@ def bench_mask(item: dict, source: str, offset_px: int):
     gt = read_mask(item["mask"], rgb.shape[:2])
     if source == "gt":
         m = gt
-    elif source == "grabcut":
-        m = grabcut_mask(rgb)
+    elif source in ("grabcut", "grabcut-box"):
+        m = grabcut_mask(rgb, seed="box" if source == "grabcut-box" else "background")
     else:
-        raise InputError(f"mask_source: expected gt or grabcut, got {source!r}")
+        raise InputError(f"mask_source: expected {', '.join(MASK_SOURCES)}, got {source!r}")
     m = offset_mask(m, offset_px)
     union = int((m | gt).sum())
     return m, (float((m & gt).sum()) / union if union else 0.0)
@@ -169,8 +174,8 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     json_path = check_output_path(out / "bench_digitize.json", force=cmd.force, suffixes=(".json",))
     chart_path = check_output_path(out / "bench_digitize.png", force=cmd.force, suffixes=(".png",))
     items = heldout_images(cmd.views, cmd.image_resolution, cmd.scans, cmd.views_per_scan)
-    if cmd.mask_source not in ("gt", "grabcut"):
-        raise InputError(f"mask_source: expected gt or grabcut, got {cmd.mask_source!r}")
+    if cmd.mask_source not in MASK_SOURCES:
+        raise InputError(f"mask_source: expected {', '.join(MASK_SOURCES)}, got {cmd.mask_source!r}")
     rec = pifu.load_reconstructor(cmd.checkpoint, cmd.device)
     eval_cfg = EvalConfig()
     gts: dict = {}

@@ -347,10 +347,10 @@ class Reconstructor:
                  extract=None, post=None, colors: bool = True, subject_depth_m: float | None = None,
                  subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, level: float | None = None,
                  depth_margin_m: float | None = None, silhouette_fill: float | None = None,
-                 silhouette_fill_floor: float | None = None):
+                 silhouette_fill_floor: float | None = None, segmentation_seed: str = "background"):
         """Image file → (mesh in the world frame, record). ``mask``: a mask file, or an
-        (H, W) array of the image's size (default: the image's alpha, else GrabCut; see
-        :func:`pifu.image.load_subject`). ``extract``: an
+        (H, W) array of the image's size (default: the image's alpha, else GrabCut seeded
+        by ``segmentation_seed``; see :func:`pifu.image.load_subject`). ``extract``: an
         :class:`recon.extract.ExtractConfig` (default: adaptive, 256); ``post``: a
         :class:`recon.post.PostConfig` (default: keep the largest component); ``level``:
         the occupancy level (default: :attr:`level`); ``depth_margin_m``: the depth
@@ -365,7 +365,7 @@ class Reconstructor:
         from recon.post import PostConfig, postprocess
 
         t0 = time.perf_counter()
-        loaded = load_subject(image, mask)
+        loaded = load_subject(image, mask, segmentation_seed=segmentation_seed)
         prepared = prepare_image(loaded, self.config, camera, subject_depth_m=subject_depth_m,
                                  subject_size_m=subject_size_m)
         t_prep = time.perf_counter()
@@ -382,6 +382,7 @@ class Reconstructor:
         record = {
             "image": str(image),
             "mask_source": loaded.mask_source,
+            "segmentation": loaded.segmentation,
             "notes": loaded.notes + report.notes,
             "frame": "camera world frame" if camera is not None else "image orthographic camera frame (x right, y down, z away; m)",
             "view_frame": prepared.frame.to_dict(),

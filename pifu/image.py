@@ -14,6 +14,8 @@ import numpy as np
 
 from recon.errors import InputError
 
+from .segment import SEEDS, grabcut_mask, segment_person
+
 __all__ = [
     "LoadedImage",
     "read_image",
@@ -40,6 +42,7 @@ class LoadedImage:
     downscale: float  # original side / loaded side (1 when not downscaled)
     notes: list[str]
     original_size: tuple[int, int] = (0, 0)  # (width, height) of the file
+    segmentation: dict | None = None  # with mask_source "grabcut": how it was seeded (pifu.segment.Segmentation)
 
 
 def _imread(path: Path, what: str) -> np.ndarray:
@@ -93,33 +96,6 @@ def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     return img > 0.5
 
 
-def grabcut_mask(rgb: np.ndarray, box_fraction: float = 0.9, iterations: int = 5) -> np.ndarray:
-    """Classical foreground segmentation (OpenCV GrabCut seeded by a centred box covering
-    ``box_fraction`` of the image): the fallback for plain RGB without a mask. It assumes
-    the person is roughly centred and apart from the background; check the result (on the
-    held-out views' gradient backgrounds it takes in background on some views:
-    docs/PIFU.md "Stage 8"). Deterministic: it reseeds OpenCV's random generator."""
-    import cv2
-
-    h, w = rgb.shape[:2]
-    bw, bh = int(w * box_fraction), int(h * box_fraction)
-    rect = ((w - bw) // 2, (h - bh) // 2, bw, bh)
-    img8 = (np.clip(rgb, 0, 1)[..., ::-1] * 255 + 0.5).astype(np.uint8)
-    mask = np.zeros((h, w), np.uint8)
-    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-    # GrabCut's k-means start draws from OpenCV's global generator: without a fixed seed
-    # the same image gives another mask on another call (IoU 0.69 instead of 0.997 on a
-    # held-out view)
-    cv2.setRNGSeed(0)
-    cv2.grabCut(img8, mask, rect, bgd, fgd, iterations, cv2.GC_INIT_WITH_RECT)
-    fg = (mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)
-    # keep the largest connected component: GrabCut leaves specks of background
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=8)
-    if n <= 1:
-        return np.zeros((h, w), bool)
-    return labels == (1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])))
-
-
 def mask_from_array(mask, shape: tuple[int, int]) -> np.ndarray:
     """A mask given as an array: (H, W) of ``shape``, bool or numbers (> 0.5 = subject)."""
     m = np.asarray(mask)
@@ -131,14 +107,17 @@ def mask_from_array(mask, shape: tuple[int, int]) -> np.ndarray:
 
 
 def load_subject(image: str | Path, mask: str | Path | np.ndarray | None = None, *,
-                 max_side: int = MAX_IMAGE_SIDE) -> LoadedImage:
+                 max_side: int = MAX_IMAGE_SIDE, segmentation_seed: str = "background") -> LoadedImage:
     """Read an image and its subject mask: from ``mask`` if given (a file, or an (H, W)
     array of the image's size: bool, or numbers > 0.5 = subject), else the image's alpha
-    channel, else :func:`grabcut_mask`. Images larger than ``max_side`` are downscaled
+    channel, else :func:`pifu.segment.segment_person` with ``segmentation_seed``
+    (``"background"`` or ``"box"``). Images larger than ``max_side`` are downscaled
     (with a note). Raises :class:`InputError` for unreadable files, mismatched sizes and
     an empty mask."""
     import cv2
 
+    if segmentation_seed not in SEEDS:
+        raise InputError(f"segmentation seed: expected one of {', '.join(SEEDS)}, got {segmentation_seed!r}")
     image = Path(image)
     rgb, alpha = read_image(image)
     notes: list[str] = []
@@ -165,13 +144,16 @@ def load_subject(image: str | Path, mask: str | Path | np.ndarray | None = None,
         note = f"image {image}: {w}x{h} is larger than {max_side} px; downscaled to {size[0]}x{size[1]}"
         notes.append(note)
         warnings.warn(note, stacklevel=2)
+    segmentation = None
     if m is None:
-        m = grabcut_mask(rgb)
-        notes.append(f"image {image}: no mask or alpha channel; the subject was segmented by GrabCut")
+        seg = segment_person(rgb, seed=segmentation_seed)
+        m = seg.mask
+        segmentation = {"seed": seg.seed, "backdrop_explained": seg.backdrop_explained, "threshold": seg.threshold}
+        notes.append(f"image {image}: no mask or alpha channel; the subject was segmented by {seg.describe()}")
     if not m.any():
         where = {"file": f"mask {mask}", "array": "the mask array", "alpha": f"the alpha channel of {image}", "grabcut": f"GrabCut on {image}"}[source]
         raise InputError(f"no person found: {where} is empty (expected a subject mask with some pixels set)")
-    return LoadedImage(rgb.astype(np.float32), m, source, factor, notes, (w, h))
+    return LoadedImage(rgb.astype(np.float32), m, source, factor, notes, (w, h), segmentation)
 
 
 def subject_box(mask: np.ndarray, margin: float) -> tuple[float, float, float]:

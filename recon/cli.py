@@ -10,7 +10,7 @@ import argparse
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Literal, Optional, Sequence
 
 from .cliargs import add_dataclass_arguments, dataclass_from_args, describe
 from .errors import InputError, ReconError
@@ -284,6 +284,12 @@ class DigitizeCommand:
         metadata={"help": "subject mask (white = person), or a folder of masks named like the images; "
                           "default: the alpha channel, else GrabCut"},
     )
+    segmentation_seed: Literal["background", "box"] = field(
+        default="background",
+        metadata={"help": "without a mask or alpha: what seeds GrabCut; background: a model of the background fitted "
+                          "to the image (a smooth backdrop, else the colours of the image's border); box: a centred box "
+                          "only (GrabCut as before; it takes in blobs of a gradient backdrop)"},
+    )
     camera: Optional[Path] = field(
         default=None,
         metadata={"help": "camera JSON (as recon synth writes): the mesh comes out in its world frame; or a folder "
@@ -371,6 +377,7 @@ class DigitizeCommand:
                 post=self.post, colors=self.colors, subject_depth_m=self.subject_depth_m,
                 subject_size_m=self.subject_size_m, level=self.level, depth_margin_m=self.depth_margin_m,
                 silhouette_fill=self.silhouette_fill, silhouette_fill_floor=self.silhouette_fill_floor,
+                segmentation_seed=self.segmentation_seed,
             )
             write_mesh(mesh, out, force=self.force)
             record["output"] = str(out)

@@ -57,7 +57,8 @@ def test_mask_sources(tmp_path):
     assert b.mask_source == "alpha" and (b.mask == mask).all()
     np.testing.assert_allclose(b.rgb, a.rgb)
     c = load_subject(tmp_path / "rgb.png")  # no mask: GrabCut
-    assert c.mask_source == "grabcut" and any("GrabCut" in n for n in c.notes)
+    assert c.mask_source == "grabcut" and any("GrabCut seeded by the smooth backdrop" in n for n in c.notes)
+    assert c.segmentation["seed"] == "smooth backdrop" and a.segmentation is None
     iou = (c.mask & mask).sum() / (c.mask | mask).sum()
     assert iou > 0.8
     d = load_subject(tmp_path / "rgb.png", mask.astype(np.float32) * 0.9)  # an array: > 0.5 is the subject
@@ -393,9 +394,10 @@ def test_bench_masks_grow_shrink_and_segment(tiny_set):
     assert (fat >= gt).all() and iou == pytest.approx(gt.sum() / fat.sum())
     thin, iou = bench_mask(it, "gt", -2)
     assert (thin <= gt).all() and iou == pytest.approx(thin.sum() / gt.sum()) and iou < 1
-    cut, iou = bench_mask(it, "grabcut", 0)
-    assert iou == pytest.approx((cut & gt).sum() / (cut | gt).sum())
-    with pytest.raises(InputError, match="mask_source: expected gt or grabcut"):
+    for source in ("grabcut", "grabcut-box"):
+        cut, iou = bench_mask(it, source, 0)
+        assert iou == pytest.approx((cut & gt).sum() / (cut | gt).sum())
+    with pytest.raises(InputError, match="mask_source: expected gt, grabcut, grabcut-box"):
         bench_mask(it, "magic", 0)
 
 
