@@ -8,7 +8,9 @@ The public surface (the same shape as every method package):
   pixel-aligned query, occupancy MLP);
 * :func:`train` with :class:`TrainConfig` (one process, or DDP under ``torchrun``);
 * :func:`load` / :func:`load_reconstructor` → :class:`Reconstructor`, whose
-  ``field(prepared)`` is a :class:`recon.field.Field` and ``digitize(image, ...)`` a mesh.
+  ``field(prepared)`` is a :class:`recon.field.Field` and ``digitize(image, ...)`` a mesh;
+* :func:`segment_person`: the mask of a person in an image that comes without one
+  (GrabCut seeded by a model of the background; what ``digitize`` falls back to).
 
 Heavy modules (torch) load on first use, so importing configs stays cheap.
 """
@@ -19,6 +21,7 @@ from pathlib import Path
 
 from .config import EncoderConfig, HeadConfig, PifuConfig, named_config
 from .data import AugmentConfig, SamplingConfig
+from .segment import segment_person
 from .train_config import TrainConfig
 
 __all__ = [
@@ -33,6 +36,7 @@ __all__ = [
     "train",
     "load",
     "load_reconstructor",
+    "segment_person",
     "SHIPPED_CHECKPOINT",
 ]
 

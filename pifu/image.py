@@ -1,5 +1,6 @@
-"""Images in: reading RGB/RGBA/grayscale/16-bit files, masks, the classical
-segmentation fallback, and the subject crop shared by training and inference.
+"""Images in: reading RGB/RGBA/grayscale/16-bit files, masks (else the classical
+segmentation fallback of :mod:`pifu.segment`), and the subject crop shared by training
+and inference.
 
 Arrays: ``rgb`` (H, W, 3) float32 in [0, 1]; ``mask`` (H, W) bool (True = subject).
 """
@@ -148,7 +149,9 @@ def load_subject(image: str | Path, mask: str | Path | np.ndarray | None = None,
     if m is None:
         seg = segment_person(rgb, seed=segmentation_seed)
         m = seg.mask
-        segmentation = {"seed": seg.seed, "backdrop_explained": seg.backdrop_explained, "threshold": seg.threshold}
+        box = seg.seed == "box"  # no model fitted, or none used: JSON null rather than NaN
+        segmentation = {"seed": seg.seed, "backdrop_explained": None if box else seg.backdrop_explained,
+                        "threshold": None if box else seg.threshold}
         notes.append(f"image {image}: no mask or alpha channel; the subject was segmented by {seg.describe()}")
     if not m.any():
         where = {"file": f"mask {mask}", "array": "the mask array", "alpha": f"the alpha channel of {image}", "grabcut": f"GrabCut on {image}"}[source]

@@ -59,6 +59,11 @@ def test_mask_sources(tmp_path):
     c = load_subject(tmp_path / "rgb.png")  # no mask: GrabCut
     assert c.mask_source == "grabcut" and any("GrabCut seeded by the smooth backdrop" in n for n in c.notes)
     assert c.segmentation["seed"] == "smooth backdrop" and a.segmentation is None
+    c_box = load_subject(tmp_path / "rgb.png", segmentation_seed="box")
+    assert c_box.segmentation == {"seed": "box", "backdrop_explained": None, "threshold": None}
+    assert any("seeded by a centred box" in n for n in c_box.notes)
+    with pytest.raises(InputError, match="segmentation seed: expected one of background, box, got 'magic'"):
+        load_subject(tmp_path / "rgb.png", segmentation_seed="magic")
     iou = (c.mask & mask).sum() / (c.mask | mask).sum()
     assert iou > 0.8
     d = load_subject(tmp_path / "rgb.png", mask.astype(np.float32) * 0.9)  # an array: > 0.5 is the subject
