@@ -19,6 +19,8 @@ image itself:
 
 Pixels the model does not explain seed the foreground, the others the background, and
 GrabCut then decides every pixel with its colour models and its edge-aware smoothing.
+Of the unexplained regions only those with a sharp rim seed the foreground: a blob of
+the backdrop too small for the smooth model fades out, a person does not.
 Arrays: ``rgb`` (H, W, 3) float32 in [0, 1]; masks (H, W) bool.
 """
 
@@ -38,6 +40,7 @@ __all__ = [
     "frame_colour_distance",
     "centred_box",
     "noise_sigma",
+    "keep_sharp_seeds",
     "SEEDS",
 ]
 
@@ -174,6 +177,28 @@ def noise_sigma(rgb: np.ndarray, region: np.ndarray) -> float:
     return float((1.4826 * np.median(d2[inside], axis=0) / np.sqrt(6)).max())
 
 
+def keep_sharp_seeds(stands_out: np.ndarray, rgb: np.ndarray, threshold: float, min_edge_fraction: float = 0.3) -> np.ndarray:
+    """(H, W) bool: the connected regions of ``stands_out`` whose rim lies mostly on sharp
+    image edges. A person meets its background in a step; a soft blob of a backdrop that
+    the smooth model cannot follow fades out. A rim pixel is on an edge if a pixel within
+    2 px has a colour gradient (central differences, norm over channels) above half of
+    ``threshold`` per pixel; a region is kept if at least ``min_edge_fraction`` of its rim
+    is. If no region qualifies, all are kept."""
+    import cv2
+
+    gy, gx = np.gradient(np.asarray(rgb, np.float32), axis=(0, 1))
+    gradient = np.sqrt((gx ** 2 + gy ** 2).sum(2))
+    edge = cv2.dilate((gradient > 0.5 * threshold).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    n, labels = cv2.connectedComponents(stands_out.astype(np.uint8), connectivity=8)
+    if n <= 2:
+        return stands_out
+    rim = stands_out & ~(cv2.erode(stands_out.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+    on_edge = np.bincount(labels[rim & edge], minlength=n) / np.maximum(np.bincount(labels[rim], minlength=n), 1)
+    keep = on_edge >= min_edge_fraction
+    keep[0] = False
+    return keep[labels] if keep.any() else stands_out
+
+
 def _largest_component(fg: np.ndarray) -> np.ndarray:
     import cv2
 
@@ -237,7 +262,7 @@ def segment_person(rgb: np.ndarray, *, seed: str = "background", box_fraction: f
         return Segmentation(np.zeros((h, w), bool), used, explained, thr)
     if stands_out.all():  # no pixel the model explains: nothing to learn the background from
         return Segmentation(_grabcut(rgb, None, rect, iterations), "box", explained, thr)
-    seeds = np.where(stands_out, cv2.GC_PR_FGD, cv2.GC_PR_BGD).astype(np.uint8)
+    seeds = np.where(keep_sharp_seeds(stands_out, rgb, thr), cv2.GC_PR_FGD, cv2.GC_PR_BGD).astype(np.uint8)
     seeds[frame & ~stands_out] = cv2.GC_BGD
     return Segmentation(_grabcut(rgb, seeds, None, iterations), used, explained, thr)
 

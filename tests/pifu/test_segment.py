@@ -126,3 +126,25 @@ def test_nothing_to_segment_and_bad_arguments():
         segment_person(flat, seed="magic")
     with pytest.raises(InputError, match=r"box_fraction must lie in \(0, 1\)"):
         segment_person(flat, box_fraction=1.0)
+
+
+def test_only_sharp_rimmed_regions_seed_the_foreground():
+    """A person meets its backdrop in a step; a small soft blob of the backdrop, which the
+    8-knot spline cannot follow, fades out: it must not seed the foreground."""
+    from pifu.segment import keep_sharp_seeds
+
+    h, w = 160, 160
+    yy, xx = np.mgrid[0:h, 0:w]
+    fig = _figure(h, w)
+    blob = 0.5 * np.exp(-((xx - 130) ** 2 + (yy - 120) ** 2) / (2 * 12.0 ** 2))
+    img = (np.array([0.3, 0.4, 0.5]) + blob[..., None] * np.array([1.0, 0.8, 0.2])).astype(np.float32)
+    img[fig] = [0.9, 0.2, 0.1]
+    stands_out = np.linalg.norm(img - np.array([0.3, 0.4, 0.5], np.float32), axis=2) > 0.06
+    soft = stands_out & (np.hypot(xx - 130, yy - 120) < 35)
+    assert soft.sum() > 100 and not (soft & fig).any()  # the blob stands out, apart from the figure
+    kept = keep_sharp_seeds(stands_out, img, 0.06)
+    assert (kept == (stands_out & ~soft)).all()
+    seg = segment_person(img)
+    assert not (seg.mask & soft).any() and _iou(seg.mask, fig) > 0.95
+    alone = soft & ~fig
+    assert (keep_sharp_seeds(alone, img, 0.06) == alone).all()  # a single region is kept as it is
