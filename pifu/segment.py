@@ -186,12 +186,12 @@ def keep_sharp_seeds(stands_out: np.ndarray, rgb: np.ndarray, threshold: float, 
     is. If no region qualifies, all are kept."""
     import cv2
 
+    n, labels = cv2.connectedComponents(stands_out.astype(np.uint8), connectivity=8)
+    if n <= 2:  # one region or none: nothing to choose between
+        return stands_out
     gy, gx = np.gradient(np.asarray(rgb, np.float32), axis=(0, 1))
     gradient = np.sqrt((gx ** 2 + gy ** 2).sum(2))
     edge = cv2.dilate((gradient > 0.5 * threshold).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    n, labels = cv2.connectedComponents(stands_out.astype(np.uint8), connectivity=8)
-    if n <= 2:
-        return stands_out
     rim = stands_out & ~(cv2.erode(stands_out.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
     on_edge = np.bincount(labels[rim & edge], minlength=n) / np.maximum(np.bincount(labels[rim], minlength=n), 1)
     keep = on_edge >= min_edge_fraction
