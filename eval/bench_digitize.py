@@ -66,6 +66,11 @@ class BenchDigitizeConfig:
         metadata={"help": "grow (> 0) or shrink (< 0) that mask by this many pixels of the fed image (a disk), to "
                           "measure a sloppy matte"},
     )
+    mirror_average: Optional[bool] = field(
+        default=None,
+        metadata={"help": "average each view's field with that of its left-right mirror (recon digitize "
+                          "--mirror-average; default: the checkpoint's setting, else off)"},
+    )
     dense_images: int = field(default=2, metadata={"help": "also extract the first N images densely (slow) for the ratio"})
     device: str = field(default="cpu", metadata={"help": "cpu or cuda"})
     keep_meshes: bool = field(default=False, metadata={"help": "write each mesh to OUTPUT_DIR/meshes"})
@@ -179,7 +184,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     rec = pifu.load_reconstructor(cmd.checkpoint, cmd.device)
     eval_cfg = EvalConfig()
     gts: dict = {}
-    rows, margin, fill, floor = [], None, None, None
+    rows, margin, fill, floor, mirror = [], None, None, None, None
     from tqdm import tqdm
 
     for k, it in enumerate(tqdm(items, desc="digitizing", unit="image")):
@@ -194,7 +199,8 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
                                         extract=ExtractConfig(resolution=cmd.resolution, dense=dense), colors=False,
                                         level=cmd.level, depth_margin_m=cmd.depth_margin_m,
                                         silhouette_fill=cmd.silhouette_fill,
-                                        silhouette_fill_floor=cmd.silhouette_fill_floor)
+                                        silhouette_fill_floor=cmd.silhouette_fill_floor,
+                                        mirror_average=cmd.mirror_average)
             if it["scan"] not in gts:
                 gts[it["scan"]] = read_mesh(it["gt"])
             m = evaluate_meshes(mesh, gts[it["scan"]], eval_cfg)
@@ -203,6 +209,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
                 write_mesh(mesh, out / "meshes" / f"{it['scan']}_{it['view']}.ply", force=cmd.force)
             # one setting for every image
             margin, fill, floor = record["depth_margin_m"], record["silhouette_fill"], record["silhouette_fill_floor"]
+            mirror = record["mirror_average"]
             rows.append({
                 "scan": it["scan"], "view": it["view"], "pose": it["pose"], "mode": "dense" if dense else "adaptive",
                 "seconds": record["seconds"]["total"], "seconds_by_stage": record["seconds"],
@@ -259,6 +266,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "depth_margin_m": margin,
         "silhouette_fill": fill,
         "silhouette_fill_floor": floor,
+        "mirror_average": mirror,
         "mask_source": cmd.mask_source,
         "mask_offset_px": cmd.mask_offset_px,
         "image_resolution": cmd.image_resolution,

@@ -17,7 +17,9 @@ occupancy a masked ray must exceed to be filled, carried as
 ``extraction_silhouette_fill_floor``. The floor guards against sloppy mattes, which
 the exact validation masks are not: score its candidates on the exact masks and on
 grown ones (``--mask-offset-px``) with the other settings fixed, then calibrate those
-on the exact masks with the chosen floor (docs/PIFU.md "Stage 8").
+on the exact masks with the chosen floor (docs/PIFU.md "Stage 8"). With
+``--mirror-average`` every candidate is scored with the field averaged with that of the
+image's mirror, and the calibrated model carries ``extraction_mirror_average``.
 """
 
 from __future__ import annotations
@@ -56,6 +58,11 @@ class LevelConfig:
         default=0,
         metadata={"help": "grow (> 0) or shrink (< 0) every validation mask by this many pixels (a disk): a sloppy "
                           "matte, to choose the fill floor on"},
+    )
+    mirror_average: bool = field(
+        default=False,
+        metadata={"help": "digitize with the mirror average (recon digitize --mirror-average); the calibrated model "
+                          "then carries it as extraction_mirror_average"},
     )
     view_step: int = field(default=4, metadata={"help": "use every N-th view of each scan (yaw order)"})
     image_resolution: int = field(default=256, metadata={"help": "which rendered size to feed"})
@@ -127,7 +134,7 @@ def run_calibrate_level(cmd: LevelConfig) -> int:
                                            extract=ExtractConfig(resolution=cmd.resolution), colors=False,
                                            level=level, depth_margin_m=float("inf") if margin is None else margin,
                                            silhouette_fill=0.0 if fill is None else fill,
-                                           silhouette_fill_floor=floor or 0.0)
+                                           silhouette_fill_floor=floor or 0.0, mirror_average=cmd.mirror_average)
                     ch.append(evaluate_meshes(mesh, gts[folder],
                                               EvalConfig(normal=False, iou=False, samples=20_000)).chamfer_cm)
                 rows.append({"level": level, "depth_margin_m": margin, "silhouette_fill": fill,
@@ -137,7 +144,7 @@ def run_calibrate_level(cmd: LevelConfig) -> int:
     best = min(rows, key=lambda row: row["chamfer_cm_mean"])
     record = {"metrics_definition": DEFINITION_VERSION, "checkpoint": str(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT),
               "scans": list(cmd.scans), "views": len(items), "resolution": cmd.resolution,
-              "mask_offset_px": cmd.mask_offset_px, "rows": rows,
+              "mask_offset_px": cmd.mask_offset_px, "mirror_average": cmd.mirror_average, "rows": rows,
               "best_level": best["level"], "best_depth_margin_m": best["depth_margin_m"],
               "best_silhouette_fill": best["silhouette_fill"],
               "best_silhouette_fill_floor": best["silhouette_fill_floor"]}
@@ -149,7 +156,8 @@ def run_calibrate_level(cmd: LevelConfig) -> int:
     if cmd.output_model is not None:
         cfg, info = read_model_info(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT)
         info = {k: v for k, v in info.items() if k not in ("extraction_depth_margin_m", "extraction_silhouette_fill",
-                                                            "extraction_silhouette_fill_floor")}
+                                                            "extraction_silhouette_fill_floor",
+                                                            "extraction_mirror_average")}
         info["extraction_level"] = best["level"]
         if best["depth_margin_m"] is not None:
             info["extraction_depth_margin_m"] = best["depth_margin_m"]
@@ -157,9 +165,11 @@ def run_calibrate_level(cmd: LevelConfig) -> int:
             info["extraction_silhouette_fill"] = best["silhouette_fill"]
             if best["silhouette_fill_floor"]:
                 info["extraction_silhouette_fill_floor"] = best["silhouette_fill_floor"]
+        if cmd.mirror_average:
+            info["extraction_mirror_average"] = True
         info["extraction_level_calibration"] = {
             "scans": list(cmd.scans), "views": len(items), "resolution": cmd.resolution,
-            "mask_offset_px": cmd.mask_offset_px,
+            "mask_offset_px": cmd.mask_offset_px, "mirror_average": cmd.mirror_average,
             "chamfer_cm": [{"level": r_["level"], "depth_margin_m": r_["depth_margin_m"],
                             "silhouette_fill": r_["silhouette_fill"],
                             "silhouette_fill_floor": r_["silhouette_fill_floor"], "mean": r_["chamfer_cm_mean"]}

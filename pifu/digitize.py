@@ -39,6 +39,12 @@ would grow surface on all of them. With a floor, a ray whose maximum does not ex
 is not filled: the mask is taken to be wrong there. The floor is chosen on exact and
 grown masks together (docs/PIFU.md "Stage 8") and carried as
 ``extraction_silhouette_fill_floor``.
+
+Mirror average. The model was trained on left-right mirrored images too, so the
+image's mirror is a second look at the same body; with ``mirror_average`` the field is
+the mean of both answers (occupancy and depth maps). Measured on the held-out views it
+gains nothing in Chamfer for 1.5x the time (docs/PIFU.md "Stage 10"), so it is off
+unless the checkpoint carries ``extraction_mirror_average``.
 """
 
 from __future__ import annotations
@@ -117,12 +123,18 @@ class PifuField(Field):
 
     def __init__(self, model: PixelAlignedIF, maps: list[torch.Tensor], frame: ViewFrame, level: float = 0.5,
                  depth_margin_m: float | None = None, *, mask: np.ndarray | None = None,
-                 silhouette_fill: float | None = None, silhouette_fill_floor: float = 0.0) -> None:
+                 silhouette_fill: float | None = None, silhouette_fill_floor: float = 0.0,
+                 mirror_average: bool = False) -> None:
         lo, hi = frame.camera_bounds()
         if not 0.0 < level < 1.0:
             raise InputError(f"level: expected an occupancy level in (0, 1), got {level}")
         super().__init__(Bounds(tuple(lo), tuple(hi)), FieldKind.OCCUPANCY, level=level)
         self.model, self.maps, self.frame = model, maps, frame
+        views = maps[0].shape[0]
+        if views != (2 if mirror_average else 1):
+            raise ValueError(f"maps: expected a batch of {2 if mirror_average else 1} encoded image(s) "
+                             f"(mirror_average={mirror_average}), got {views}")
+        self.mirror_average = mirror_average
         self.depth_margin_m = _check_depth_margin(depth_margin_m, model)
         self.device = maps[0].device
         a, b = frame.normalization()
@@ -149,12 +161,22 @@ class PifuField(Field):
         """Occupancy (N,) at normalised view points (N, 3), carved, before any fill."""
         keep = (n.abs() <= 1).all(1)
         if self._margin is None:
-            occ = self.model.query(self.maps, n[None])[0].float()
+            occ = self.model.query(self.maps, self._views(n)).float().mean(0)
         else:
             # the last stack's depths, looked up with the features the occupancy comes from
-            occ, front, back = (t[0].float() for t in self.model.query_with_depth(self.maps, n[None]))
+            occ, front, back = (t.float().mean(0) for t in self.model.query_with_depth(self.maps, self._views(n)))
             keep &= self._uncarved(n[:, 2], front, back)
         return torch.where(keep, occ, torch.zeros_like(occ))
+
+    def _views(self, n: torch.Tensor) -> torch.Tensor:
+        """Normalised points (N, D) as each encoded image sees them (V, N, D): the image
+        itself and, with ``mirror_average``, its left-right mirror, where x is negated (pixel
+        ``i`` of the mirror is pixel ``S - 1 - i`` of the image, exactly)."""
+        if not self.mirror_average:
+            return n[None]
+        m = n.clone()
+        m[:, 0] = -m[:, 0]
+        return torch.stack([n, m])
 
     def _uncarved(self, z: torch.Tensor, front: torch.Tensor, back: torch.Tensor) -> torch.Tensor:
         """Whether normalised depths ``z`` lie inside the carving interval of the given
@@ -189,8 +211,8 @@ class PifuField(Field):
         carve = skip_carved and self._margin is not None
         if carve:  # each ray's carving interval, from the depths the carve itself reads (normalized_occupancy)
             c = self.model.cfg.encoder.channels
-            xy_rays = torch.stack([gx[iy, ix], gy[iy, ix]], -1)[None].to(self.device)
-            front, back = sample_pixel_features(self.maps[-1][:, c:c + 2], xy_rays)[0].float().cpu()
+            xy_rays = self._views(torch.stack([gx[iy, ix], gy[iy, ix]], -1).to(self.device))
+            front, back = sample_pixel_features(self.maps[-1][:, c:c + 2], xy_rays).float().mean(0).cpu()
         for s in range(0, len(iy), chunk):
             sy, sx = iy[s:s + chunk], ix[s:s + chunk]
             k = len(sy)
@@ -325,15 +347,26 @@ class Reconstructor:
         checkpoint's ``extraction_silhouette_fill_floor`` if it has one, else 0."""
         return float(self.info.get("extraction_silhouette_fill_floor", 0.0))
 
+    @property
+    def mirror_average(self) -> bool:
+        """Whether fields average the image with its left-right mirror (:meth:`field`):
+        the checkpoint's ``extraction_mirror_average`` if it has one, else off."""
+        return bool(self.info.get("extraction_mirror_average", False))
+
     @torch.no_grad()
     def field(self, prepared: PreparedImage, level: float | None = None,
               depth_margin_m: float | None = None, silhouette_fill: float | None = None,
-              silhouette_fill_floor: float | None = None) -> PifuField:
+              silhouette_fill_floor: float | None = None, mirror_average: bool | None = None) -> PifuField:
         """The occupancy field of one prepared image; ``level``, ``depth_margin_m``,
         ``silhouette_fill`` and ``silhouette_fill_floor`` default to :attr:`level`,
         :attr:`depth_margin_m` (``inf``: no carving), :attr:`silhouette_fill` (0: no fill)
-        and :attr:`silhouette_fill_floor`."""
+        and :attr:`silhouette_fill_floor`. With ``mirror_average`` (default:
+        :attr:`mirror_average`) the image's left-right mirror is encoded too, and the
+        field is the mean of both occupancies, carved by the mean of both depth maps."""
         img = prepared.image[None].to(self.device)
+        mirror_average = self.mirror_average if mirror_average is None else bool(mirror_average)
+        if mirror_average:
+            img = torch.cat([img, img.flip(-1)])
         if self.device.type == "cpu" and self.config.encoder.channels >= 64:  # as in training (pifu.train)
             img = img.contiguous(memory_format=torch.channels_last)
         maps = self.model.encode(img)
@@ -341,13 +374,14 @@ class Reconstructor:
                          self.depth_margin_m if depth_margin_m is None else depth_margin_m, mask=prepared.mask,
                          silhouette_fill=self.silhouette_fill if silhouette_fill is None else silhouette_fill,
                          silhouette_fill_floor=(self.silhouette_fill_floor if silhouette_fill_floor is None
-                                                else silhouette_fill_floor))
+                                                else silhouette_fill_floor), mirror_average=mirror_average)
 
     def digitize(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
                  extract=None, post=None, colors: bool = True, subject_depth_m: float | None = None,
                  subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, level: float | None = None,
                  depth_margin_m: float | None = None, silhouette_fill: float | None = None,
-                 silhouette_fill_floor: float | None = None, segmentation_seed: str = "background"):
+                 silhouette_fill_floor: float | None = None, segmentation_seed: str = "background",
+                 mirror_average: bool | None = None):
         """Image file → (mesh in the world frame, record). ``mask``: a mask file, or an
         (H, W) array of the image's size (default: the image's alpha, else GrabCut seeded
         by ``segmentation_seed``; see :func:`pifu.image.load_subject`). ``extract``: an
@@ -357,7 +391,8 @@ class Reconstructor:
         carving margin (default: :attr:`depth_margin_m`; ``inf``: no carving);
         ``silhouette_fill``: the fill fraction (default: :attr:`silhouette_fill`; 0: no
         fill); ``silhouette_fill_floor``: the occupancy a ray must exceed to be filled
-        (default: :attr:`silhouette_fill_floor`). For a
+        (default: :attr:`silhouette_fill_floor`); ``mirror_average``: average the field
+        with that of the image's mirror (default: :attr:`mirror_average`; :meth:`field`). For a
         model with ``facing`` the record's ``facing`` holds where it believes the
         subject faces: a unit vector in the image camera's axes and a turntable yaw
         (``yaw_deg``; 0: facing the camera, ±180: its back to it)."""
@@ -369,7 +404,7 @@ class Reconstructor:
         prepared = prepare_image(loaded, self.config, camera, subject_depth_m=subject_depth_m,
                                  subject_size_m=subject_size_m)
         t_prep = time.perf_counter()
-        fld = self.field(prepared, level, depth_margin_m, silhouette_fill, silhouette_fill_floor)
+        fld = self.field(prepared, level, depth_margin_m, silhouette_fill, silhouette_fill_floor, mirror_average)
         t_enc = time.perf_counter()
         result = Extractor(extract or ExtractConfig(resolution=256)).extract(fld)
         t_ext = time.perf_counter()
@@ -391,6 +426,7 @@ class Reconstructor:
             "silhouette_fill": fld.silhouette_fill,
             "silhouette_fill_floor": fld.silhouette_fill_floor,
             "fill": fld.fill_stats,
+            "mirror_average": fld.mirror_average,
             "extraction": result.stats.to_dict(),
             "seconds": {"prepare": t_prep - t0, "encode": t_enc - t_prep, "extract": t_ext - t_enc,
                         "post": t_end - t_ext, "total": t_end - t0},

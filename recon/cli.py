@@ -320,6 +320,11 @@ class DigitizeCommand:
         metadata={"help": "do not fill a masked ray whose occupancy never exceeds this: the mask is taken to be wrong "
                           "there (a sloppy matte; default: the checkpoint's floor, else 0)"},
     )
+    mirror_average: Optional[bool] = field(
+        default=None,
+        metadata={"help": "average the field with that of the image's left-right mirror (twice the network's work, "
+                          "about 1.5x the time; default: the checkpoint's setting, else off)"},
+    )
     colors: bool = field(default=True, metadata={"help": "vertex colours sampled from the image (front projection)"})
     subject_size_m: float = field(
         default=1.7, metadata={"help": "without a camera: the larger side of the subject's mask box in metres"}
@@ -377,7 +382,7 @@ class DigitizeCommand:
                 post=self.post, colors=self.colors, subject_depth_m=self.subject_depth_m,
                 subject_size_m=self.subject_size_m, level=self.level, depth_margin_m=self.depth_margin_m,
                 silhouette_fill=self.silhouette_fill, silhouette_fill_floor=self.silhouette_fill_floor,
-                segmentation_seed=self.segmentation_seed,
+                segmentation_seed=self.segmentation_seed, mirror_average=self.mirror_average,
             )
             write_mesh(mesh, out, force=self.force)
             record["output"] = str(out)

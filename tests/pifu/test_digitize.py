@@ -191,6 +191,62 @@ def test_depth_carving_zeroes_occupancy_outside_the_predicted_interval(tmp_path,
         flat.field(prepare_image(s, flat.config, subject_size_m=1.7), depth_margin_m=0.1)
 
 
+def test_mirror_average_is_the_mean_of_the_image_and_its_mirror(tmp_path, tiny_config):
+    """With ``mirror_average`` the field at a point is the mean of the image's occupancy
+    there and the mirror image's at the mirrored point, carved by the mean of both depth
+    maps; so digitizing the mirror image gives the mirrored field exactly (pixel i of
+    the mirror is pixel S - 1 - i). Maps of the wrong batch are refused."""
+    import dataclasses
+
+    import torch
+
+    from pifu import load
+    from pifu.digitize import PifuField
+
+    cfg = dataclasses.replace(tiny_config(), depth_maps=True)
+    torch.manual_seed(3)
+    model = build_model(cfg)
+    with torch.no_grad():  # a depth head that says something (it starts constant)
+        model.depth_head.out.weight.normal_(0, 0.05)
+    rec = load(save_model(tmp_path / "d.safetensors", model, cfg, {"step": 0}))
+    img, mask = _person_image()
+    img = img.copy()
+    img[:, : img.shape[1] // 2] //= 2  # not left-right symmetric
+    s = load_subject(_write(tmp_path / "rgb.png", img), _write(tmp_path / "m.png", mask.astype(np.uint8) * 255))
+    p = prepare_image(s, rec.config, subject_size_m=1.7)
+    q = dataclasses.replace(p, image=p.image.flip(-1), mask=p.mask[:, ::-1].copy())
+    g = torch.Generator().manual_seed(0)
+    n = torch.rand(4000, 3, generator=g) * 1.9 - 0.95
+    flip = torch.tensor([-1.0, 1.0, 1.0])
+    one, mirror_one = rec.field(p, depth_margin_m=float("inf")), rec.field(q, depth_margin_m=float("inf"))
+    both = rec.field(p, depth_margin_m=float("inf"), mirror_average=True)
+    assert both.mirror_average and not one.mirror_average
+    ref = 0.5 * (one.normalized_occupancy(n) + mirror_one.normalized_occupancy(n * flip))
+    torch.testing.assert_close(both.normalized_occupancy(n), ref)
+    assert (one.normalized_occupancy(n) - ref).abs().max() > 1e-3  # the mirror says something else
+    # carved by the mean depths: the mirror image's field is the mirrored field
+    margin = 0.02
+    carved = rec.field(p, depth_margin_m=margin, mirror_average=True)
+    carved_q = rec.field(q, depth_margin_m=margin, mirror_average=True)
+    torch.testing.assert_close(carved.normalized_occupancy(n), carved_q.normalized_occupancy(n * flip))
+    c = cfg.encoder.channels
+    front = 0.5 * (one.maps[-1][0, c] + mirror_one.maps[-1][0, c].flip(-1))
+    back = 0.5 * (one.maps[-1][0, c + 1] + mirror_one.maps[-1][0, c + 1].flip(-1))
+    xy = n[None, :, :2]
+    fb = torch.nn.functional.grid_sample(torch.stack([front, back])[None], xy[:, :, None], align_corners=False)[0, :, :, 0]
+    m_n = margin * float(p.frame.normalization()[0][2])
+    keep = (n[:, 2] >= fb[0] - m_n) & (n[:, 2] <= fb[1] + m_n)
+    assert keep.any() and (~keep).any()
+    torch.testing.assert_close(carved.normalized_occupancy(n), torch.where(keep, ref, torch.zeros_like(ref)))
+    # the fill reads the same mean: filled with the mirror, the mirror image's field is mirrored too
+    filled = rec.field(p, depth_margin_m=margin, silhouette_fill=0.9, mirror_average=True)
+    filled_q = rec.field(q, depth_margin_m=margin, silhouette_fill=0.9, mirror_average=True)
+    assert filled.fill_stats["filled_rays"] > 0
+    assert filled.fill_stats["filled_rays"] == filled_q.fill_stats["filled_rays"]
+    with pytest.raises(ValueError, match="mirror_average"):
+        PifuField(rec.model, one.maps, p.frame, 0.5, mirror_average=True)
+
+
 def test_silhouette_fill_lifts_every_masked_ray_to_the_level(tmp_path, tiny_model_file):
     """With a fill fraction f, every ray through the mask whose maximum stays below
     level / f is scaled so that its maximum reaches the level (its profile keeps its
@@ -353,6 +409,10 @@ def test_cli_digitizes_a_folder(tmp_path):
     assert a.is_watertight and len(a.faces) == len(b.faces)  # same pixels, same mesh
     # no camera: the image's own frame, the subject 1.7 m on its larger side (y down)
     assert a.bounds[1, 1] - a.bounds[0, 1] == pytest.approx(1.7, abs=0.1)
+    # the mirror average reaches the digitizer and its record
+    assert main(["digitize", str(EXAMPLE / "rgb.png"), "--mask", str(EXAMPLE / "mask.png"), "-o", str(tmp_path / "m.ply"),
+                 "--resolution", "32", "--mirror-average", "--stats", str(tmp_path / "m.json")]) == 0
+    assert json.loads((tmp_path / "m.json").read_text())["mirror_average"] is True
 
 
 def test_bench_digitize_end_to_end(tiny_set, tmp_path):
@@ -487,3 +547,27 @@ def test_level_calibration_writes_a_model_that_digitize_follows(tiny_set, tmp_pa
     from pifu import load_reconstructor
 
     assert rec.info["step"] == load_reconstructor().info["step"]  # the same weights, one more record
+    assert not rec.mirror_average
+    # calibrated with the mirror average: the model carries it, digitize follows it unless told otherwise
+    mirrored = LevelConfig(views=tiny_set, scans=("stick_000",), levels=(0.5,), silhouette_fills=(0.0,),
+                           mirror_average=True, view_step=2, image_resolution=128, resolution=32,
+                           output=tmp_path / "mirror.json", output_model=tmp_path / "mirror.safetensors")
+    assert run_calibrate_level(mirrored) == 0
+    m = json.loads((tmp_path / "mirror.json").read_text())
+    plain = next(r for r in record["rows"] if (r["level"], r["depth_margin_m"], r["silhouette_fill"]) == (0.5, None, None))
+    assert m["mirror_average"] and m["rows"][0]["chamfer_cm"] != plain["chamfer_cm"]
+    mrec = load(tmp_path / "mirror.safetensors")
+    assert mrec.mirror_average and mrec.info["extraction_level_calibration"]["mirror_average"]
+    view = sorted((tiny_set / "stick_000" / "views").glob("y*"))[0]
+    args = (view / "rgb_128.png", view / "mask_128.png", load_camera(view / "camera_128.json"))
+    from recon.extract import ExtractConfig
+
+    small = dict(extract=ExtractConfig(resolution=32), colors=False)
+    assert mrec.digitize(*args, **small)[1]["mirror_average"] is True
+    assert mrec.digitize(*args, **small, mirror_average=False)[1]["mirror_average"] is False
+    # recalibrated without it, the flag is dropped again
+    again = LevelConfig(views=tiny_set, scans=("stick_000",), checkpoint=tmp_path / "mirror.safetensors", levels=(0.5,),
+                        silhouette_fills=(0.0,), view_step=2, image_resolution=128, resolution=32,
+                        output=tmp_path / "again.json", output_model=tmp_path / "again.safetensors")
+    assert run_calibrate_level(again) == 0
+    assert not load(tmp_path / "again.safetensors").mirror_average
