@@ -63,13 +63,19 @@ class Segmentation:
                 f"of the frame; threshold {self.threshold:.3f})")
 
 
+def _centred_rect(shape: tuple[int, int], box_fraction: float) -> tuple[int, int, int, int]:
+    """(x0, y0, width, height) of the centred box covering ``box_fraction`` of each side
+    (GrabCut's ``rect``)."""
+    h, w = shape
+    bw, bh = int(w * box_fraction), int(h * box_fraction)
+    return (w - bw) // 2, (h - bh) // 2, bw, bh
+
+
 def centred_box(shape: tuple[int, int], box_fraction: float) -> np.ndarray:
     """(H, W) bool: True inside the centred box covering ``box_fraction`` of each side;
     the rest is the frame."""
-    h, w = shape
-    bw, bh = int(w * box_fraction), int(h * box_fraction)
-    x0, y0 = (w - bw) // 2, (h - bh) // 2
-    inside = np.zeros((h, w), bool)
+    x0, y0, bw, bh = _centred_rect(shape, box_fraction)
+    inside = np.zeros(shape, bool)
     inside[y0:y0 + bh, x0:x0 + bw] = True
     return inside
 
@@ -245,8 +251,7 @@ def segment_person(rgb: np.ndarray, *, seed: str = "background", box_fraction: f
     if not 0.0 < box_fraction < 1.0:
         raise InputError(f"segment_person: box_fraction must lie in (0, 1) (a frame must remain), got {box_fraction}")
     h, w = rgb.shape[:2]
-    bw, bh = int(w * box_fraction), int(h * box_fraction)
-    rect = ((w - bw) // 2, (h - bh) // 2, bw, bh)
+    rect = _centred_rect((h, w), box_fraction)
     if seed == "box":
         return Segmentation(_grabcut(rgb, None, rect, iterations), "box", float("nan"), float("nan"))
     frame = ~centred_box((h, w), box_fraction)
