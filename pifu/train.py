@@ -34,6 +34,7 @@ from .config import config_to_dict, named_config
 from .data import SingleImageDataset
 from .train_config import TrainConfig
 from .model import build_model, count_parameters, grow_into
+from .widen import widen_into, widened_config, width_factor
 
 __all__ = ["TrainConfig", "train", "occupancy_loss", "depth_map_loss", "facing_loss", "facing_error_deg",
            "binary_scores", "main"]
@@ -279,6 +280,8 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
         can_grow = (init.cfg.depth_maps <= model_cfg.depth_maps) and (init.cfg.facing <= model_cfg.facing)
         if config_to_dict(same) == config_to_dict(model_cfg):
             model.load_state_dict(init.state_dict())
+        elif (width_factor(init.cfg, model_cfg) or 1) > 1:  # a wider encoder, started as the narrow model
+            widen_into(model, init.state_dict(), init.cfg)
         elif can_grow and config_to_dict(grown) == config_to_dict(model_cfg):
             grow_into(model, init.state_dict())
             grown_parts = tuple(prefix for prefix, new in (
@@ -409,15 +412,19 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
 
 def _model_config(cfg: TrainConfig):
     if cfg.model_config is None:
-        return named_config(cfg.config)
-    from .config import config_from_dict
+        model_cfg = named_config(cfg.config)
+    else:
+        from .config import config_from_dict
 
-    path = Path(cfg.model_config)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as e:
-        raise InputError(f"model_config {path}: not a readable JSON file ({e})") from None
-    return config_from_dict(data, where=f"model_config {path}")
+        path = Path(cfg.model_config)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as e:
+            raise InputError(f"model_config {path}: not a readable JSON file ({e})") from None
+        model_cfg = config_from_dict(data, where=f"model_config {path}")
+    if cfg.widen == 1:
+        return model_cfg
+    return dataclasses.replace(widened_config(model_cfg, cfg.widen), name=f"{model_cfg.name}-x{cfg.widen}")
 
 
 def _params_in_sync(model, dist) -> bool:

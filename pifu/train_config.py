@@ -25,6 +25,12 @@ class TrainConfig:
     model_config: Optional[Path] = field(
         default=None, metadata={"help": "a model config JSON file (as pifu.config_to_dict writes it) instead of --config"}
     )
+    widen: int = field(
+        default=1,
+        metadata={"help": "multiply the model config's encoder channels, stem channels and GroupNorm groups by this "
+                          "integer (2: small's 64 channels become 128); with --init-weights of the narrower model, "
+                          "the wide one starts as the same function"},
+    )
     steps: int = field(default=2000, metadata={"help": "optimizer steps"})
     batch_size: int = field(default=4, metadata={"help": "images per step (per process under DDP)"})
     lr: float = field(default=1e-3, metadata={"help": "Adam learning rate"})
@@ -56,7 +62,9 @@ class TrainConfig:
     threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
     init_weights: Optional[Path] = field(
         default=None,
-        metadata={"help": "start from these weights (a model.safetensors of the same config): fine-tuning, with a fresh optimizer"},
+        metadata={"help": "start from these weights (a model.safetensors of the same config): fine-tuning, with a fresh optimizer; "
+                          "weights with fewer optional parts (depth maps, facing) or a narrower encoder (the "
+                          "config widened by an integer factor) grow into the model, which starts as theirs"},
     )
     grown_lr_scale: float = field(
         default=1.0,
@@ -82,6 +90,8 @@ class TrainConfig:
     def validate(self) -> None:
         if self.steps < 1 or self.batch_size < 1:
             raise InputError(f"steps and batch_size: expected positive integers, got {self.steps}, {self.batch_size}")
+        if self.widen < 1:
+            raise InputError(f"widen: expected an integer factor >= 1, got {self.widen}")
         if not self.lr > 0:
             raise InputError(f"lr: expected a positive learning rate, got {self.lr}")
         if any(not 0 < f < 1 for f in self.lr_decay_at):

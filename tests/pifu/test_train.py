@@ -16,6 +16,7 @@ from pifu.config import config_to_dict, named_config
 from pifu.model import build_model
 from pifu.train import binary_scores, depth_map_loss, occupancy_loss, train
 from pifu.train_config import TrainConfig
+from pifu.widen import widened_config
 from pifu.data import AugmentConfig, SamplingConfig
 from recon.errors import InputError
 
@@ -69,7 +70,8 @@ def test_depth_maps_train_and_are_validated(tiny_set, tiny_config, tmp_path):
 def test_init_weights_fine_tunes_and_grows_optional_parts(tiny_set, tiny_config, tmp_path):
     """--init-weights: a model without depth maps or facing starts one with them (as the
     same function), whatever its config's name, and one with depth maps grows facing;
-    a part is never dropped, and another architecture is refused."""
+    a part is never dropped, a narrower encoder widens into a wider one, and another
+    architecture is refused."""
     import dataclasses
 
     plain = tiny_config()
@@ -100,6 +102,15 @@ def test_init_weights_fine_tunes_and_grows_optional_parts(tiny_set, tiny_config,
     other = dataclasses.replace(plain, encoder=dataclasses.replace(plain.encoder, channels=64))
     with pytest.raises(InputError, match="another model config"):
         train(_cfg(tiny_set, tmp_path / "f", steps=1, init_weights=src), model_config=other)
+    # --widen 2 (channels, stem and groups x 2) of the narrow model's config starts as that model
+    (tmp_path / "plain.json").write_text(json.dumps(config_to_dict(plain)))
+    train(_cfg(tiny_set, tmp_path / "g", steps=1, lr=1e-12, val_every=1, checkpoint_every=1, init_weights=src,
+               model_config=tmp_path / "plain.json", widen=2))
+    a, _ = load_model(src)
+    b, _ = load_model(tmp_path / "g" / "model.safetensors")
+    assert config_to_dict(b.cfg) == config_to_dict(dataclasses.replace(widened_config(plain, 2), name="tiny-x2"))
+    with torch.no_grad():
+        torch.testing.assert_close(b.query(b.encode(img), pts), a.query(a.encode(img), pts), rtol=0, atol=1e-5)
 
 
 def test_grown_parts_learn_at_their_own_rate_and_resume_with_it(tiny_set, tiny_config, tmp_path):
