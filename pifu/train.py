@@ -219,10 +219,22 @@ def validate(model, items: list[dict], device, batch_size: int = 4,
     return scores
 
 
-def _split(ds_root: Path, image_size: int, val_scans: int) -> tuple[list[str], list[str]]:
+def _split(ds_root: Path, image_size: int, val_scans: int,
+           val_names: tuple[str, ...] = ()) -> tuple[list[str], list[str]]:
+    """(training scans, validation scans) of a set: the last ``val_scans`` by name, or
+    the scans named ``val_names``."""
     from .data import list_views
 
     names = sorted({v.scan_dir.name for v in list_views(ds_root, image_size)})
+    if val_names:
+        unknown = sorted(set(val_names) - set(names))
+        if unknown:
+            raise InputError(f"val_scan_names: {unknown} are not scans of {ds_root} with {image_size}-px views "
+                             f"(it has {len(names)}: {names[0]} ... {names[-1]})")
+        train_names = [n for n in names if n not in val_names]
+        if not train_names:
+            raise InputError(f"val_scan_names: they leave no training scan of the {len(names)} in {ds_root}")
+        return train_names, [n for n in names if n in val_names]
     if val_scans >= len(names):
         raise InputError(f"val_scans: {val_scans} leaves no training scan of the {len(names)} in {ds_root}")
     if val_scans == 0:  # validate on the training scans themselves (unaugmented): an overfitting check
@@ -301,7 +313,7 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
     if dist is not None:
         model = torch.nn.parallel.DistributedDataParallel(model)
 
-    train_scans, val_scans = _split(cfg.data, model_cfg.image_size, cfg.val_scans)
+    train_scans, val_scans = _split(cfg.data, model_cfg.image_size, cfg.val_scans, cfg.val_scan_names)
     depth_size = model_cfg.image_size // model_cfg.encoder.downsample if model_cfg.depth_maps else 0
     ds = SingleImageDataset(cfg.data, model_cfg.image_size, model_cfg.margin, cfg.sampling, cfg.augment,
                             scans=train_scans, seed=cfg.seed, depth_map_size=depth_size)

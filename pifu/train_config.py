@@ -47,6 +47,11 @@ class TrainConfig:
                           "loss, for models with facing"},
     )
     val_scans: int = field(default=2, metadata={"help": "scans of DATA held out for validation (0: validate on the training scans)"})
+    val_scan_names: tuple[str, ...] = field(
+        default=(),
+        metadata={"help": "hold out these scans of DATA by folder name instead of the last --val-scans (which it "
+                          "overrides): the validation scans stay the same when scans are added to a set"},
+    )
     val_every: int = field(default=250, metadata={"help": "validate every N steps"})
     checkpoint_every: int = field(default=250, metadata={"help": "write checkpoint.pt every N steps"})
     log_every: int = field(default=10, metadata={"help": "log the loss every N steps"})

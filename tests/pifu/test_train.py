@@ -276,3 +276,24 @@ def test_corrupt_and_mismatched_checkpoints(tmp_path, tiny_config):
               metadata={"format": "recon-pifu-model/1", "config": json.dumps(data), "info": "{}"})
     with pytest.raises(InputError, match="does not match this version of the code"):
         load_model(tmp_path / "new.safetensors")
+
+
+def test_validation_scans_by_name_stay_put_when_scans_are_added(tiny_set, tmp_path):
+    """--val-scan-names holds out those scans, wherever they sort; --val-scans the last
+    ones by name; unknown names and holding out every scan are refused."""
+    from pifu.train import _split
+
+    scan = next(p for p in tiny_set.iterdir() if p.is_dir())
+    root = tmp_path / "set"
+    root.mkdir()
+    for name in ("scan_00000", "scan_00001", "scan_00002"):
+        (root / name).symlink_to(scan, target_is_directory=True)
+    assert _split(root, 128, 1) == (["scan_00000", "scan_00001"], ["scan_00002"])
+    assert _split(root, 128, 1, ("scan_00001",)) == (["scan_00000", "scan_00002"], ["scan_00001"])
+    (root / "scan_00003").symlink_to(scan, target_is_directory=True)  # a scan added to the set
+    assert _split(root, 128, 1) == (["scan_00000", "scan_00001", "scan_00002"], ["scan_00003"])
+    assert _split(root, 128, 1, ("scan_00001",)) == (["scan_00000", "scan_00002", "scan_00003"], ["scan_00001"])
+    with pytest.raises(InputError, match=r"\['scan_00009'\] are not scans of"):
+        _split(root, 128, 1, ("scan_00001", "scan_00009"))
+    with pytest.raises(InputError, match="no training scan"):
+        _split(root, 128, 1, tuple(p.name for p in root.iterdir()))
