@@ -1,4 +1,4 @@
-"""Function-preserving widening of the image encoder (Net2Net's idea, by zero weights).
+"""Function-preserving widening of the image encoder (Net2Net's aim; zero weights where it copies).
 
 ``widen_into(wide, narrow_state, narrow_cfg)`` starts a model whose encoder has ``k``
 times the channels (stem, blocks, hourglasses, every map; ``k`` times the GroupNorm
