@@ -24,12 +24,15 @@ __all__ = [
     "CONFIG_FORMAT",
 ]
 
-CONFIG_FORMAT = "recon-pifu-config/3"
+CONFIG_FORMAT = "recon-pifu-config/4"
 #: Older formats this code reads, with the values that reproduce their models.
 _UPGRADES = {
-    "recon-pifu-config/1": {"depth_maps": False, "depth_gap_unit": 0.02, "facing": False},
-    "recon-pifu-config/2": {"facing": False},
+    "recon-pifu-config/1": {"depth_maps": False, "depth_gap_unit": 0.02, "facing": False, "depth_quantiles": []},
+    "recon-pifu-config/2": {"facing": False, "depth_quantiles": []},
+    "recon-pifu-config/3": {"depth_quantiles": []},
 }
+#: The most quantiles a depth map may carry per side.
+MAX_DEPTH_QUANTILES = 9
 
 
 @dataclass
@@ -109,6 +112,14 @@ class PifuConfig:
                           "orthographic image looks alike from the front and the back, and pixel-local features "
                           "alone hedge between the two depth orders (PIFu: off)"},
     )
+    depth_quantiles: tuple[float, ...] = field(
+        default=(),
+        metadata={"help": "empty: one front and one back depth map, trained by L1 (their median); q1 < ... < qK "
+                          "in (0, 1): K maps per side, each trained by the pinball loss at its quantile, the head "
+                          "sees the gap to every one, and carving keeps what lies between the front's lowest and "
+                          "the back's highest: a stride one image cannot decide keeps both of its hypotheses "
+                          "(needs depth_maps)"},
+    )
     depth_gap_unit: float = field(
         default=0.02,
         metadata={"help": "normalised depth that makes one unit of the head's depth-gap inputs (0.02: about 2 cm "
@@ -128,17 +139,28 @@ class PifuConfig:
             raise InputError(f"depth_frequencies: expected 0 to 16 octaves, got {self.depth_frequencies}")
         if not self.depth_gap_unit > 0:
             raise InputError(f"depth_gap_unit: expected a positive normalised depth, got {self.depth_gap_unit}")
+        q = list(self.depth_quantiles)
+        if q and not self.depth_maps:
+            raise InputError(f"depth_quantiles: {q} need depth_maps (a model without depth maps has none)")
+        if len(q) > MAX_DEPTH_QUANTILES or not all(0 < a < 1 for a in q) or any(a >= b for a, b in zip(q, q[1:])):
+            raise InputError(f"depth_quantiles: expected at most {MAX_DEPTH_QUANTILES} increasing quantiles in "
+                             f"(0, 1), got {q}")
         if not self.margin >= 1.0:
             raise InputError(f"margin: expected a factor >= 1 around the subject, got {self.margin}")
         self.encoder.validate()
         self.head.validate()
 
     @property
+    def depth_map_count(self) -> int:
+        """Depth maps per side: one per quantile, or the one L1 map (0 without ``depth_maps``)."""
+        return max(1, len(self.depth_quantiles)) if self.depth_maps else 0
+
+    @property
     def feature_dim(self) -> int:
         """Input width of the head: image features, the depth and its sin/cos encoding,
-        the gaps to the predicted front and back depths (``depth_maps``), and the
-        predicted facing direction (``facing``), in this order."""
-        return (self.encoder.channels + 1 + 2 * self.depth_frequencies + (2 if self.depth_maps else 0)
+        the gaps to the predicted front and back depths (``depth_maps``; one per
+        quantile and side), and the predicted facing direction (``facing``), in this order."""
+        return (self.encoder.channels + 1 + 2 * self.depth_frequencies + 2 * self.depth_map_count
                 + (3 if self.facing else 0))
 
 

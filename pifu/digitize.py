@@ -20,7 +20,9 @@ the subject begins and ends along each pixel's ray. With a depth margin, occupan
 is zero in front of the predicted front depth and behind the predicted back depth,
 each widened by the margin: a single image leaves depth open, and a hedging network
 grows thin sheets far in front of and behind the body (feet, hands), beyond what its
-own depth maps allow. The margin is calibrated with the level (``recon bench
+own depth maps allow. A model with ``depth_quantiles`` carves outside its lowest
+front and highest back quantile, so a depth the image leaves open widens the
+interval where it is open. The margin is calibrated with the level (``recon bench
 level``) and carried by the checkpoint as ``extraction_depth_margin_m``.
 
 Silhouette fill. The subject covers every pixel of its mask, so every ray through the
@@ -63,7 +65,7 @@ from recon.field import Bounds, Field, FieldKind
 from .config import PifuConfig
 from .frame import ViewFrame
 from .image import LoadedImage, crop_square, load_subject, subject_box, to_network_input
-from .model import PixelAlignedIF, sample_pixel_features
+from .model import PixelAlignedIF
 
 __all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "image_camera", "DEFAULT_SUBJECT_SIZE_M",
            "FILL_GRID", "FILL_DEPTHS"]
@@ -210,9 +212,8 @@ class PifuField(Field):
         chunk = (1 << 18) // FILL_DEPTHS  # rays per batch: the extractor's default batch of points
         carve = skip_carved and self._margin is not None
         if carve:  # each ray's carving interval, from the depths the carve itself reads (normalized_occupancy)
-            c = self.model.cfg.encoder.channels
             xy_rays = self._views(torch.stack([gx[iy, ix], gy[iy, ix]], -1).to(self.device))
-            front, back = sample_pixel_features(self.maps[-1][:, c:c + 2], xy_rays).float().mean(0).cpu()
+            front, back = (t.float().mean(0).cpu() for t in self.model.depth_bounds(self.maps[-1], xy_rays))
         for s in range(0, len(iy), chunk):
             sy, sx = iy[s:s + chunk], ix[s:s + chunk]
             k = len(sy)

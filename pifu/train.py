@@ -33,7 +33,7 @@ from .checkpoint import load_training_state, save_model, save_training_state
 from .config import config_to_dict, named_config
 from .data import SingleImageDataset
 from .train_config import TrainConfig
-from .model import build_model, count_parameters, grow_into
+from .model import build_model, count_parameters, grow_into, quantiles_into
 from .widen import widen_into, widened_config, width_factor
 
 __all__ = ["TrainConfig", "train", "occupancy_loss", "depth_map_loss", "facing_loss", "facing_error_deg",
@@ -56,15 +56,28 @@ def occupancy_loss(logits: list[torch.Tensor], labels: torch.Tensor, kind: str) 
     return total / len(logits)
 
 
-def depth_map_loss(pred: list[torch.Tensor], target: torch.Tensor, unit: float) -> torch.Tensor:
-    """Mean over stacks of the L1 error of the front/back depth maps (B, 2, h, w), in
-    units of ``unit`` (the head's depth-gap unit), over the pixels whose ray meets the
-    scan (``target`` is NaN elsewhere)."""
-    valid = torch.isfinite(target)
-    if not valid.any():
+def depth_map_loss(pred: list[torch.Tensor], target: torch.Tensor, unit: float,
+                   quantiles: tuple[float, ...] = ()) -> torch.Tensor:
+    """Mean over stacks of the error of the depth maps (B, 2K, h, w) against the true
+    front/back depths ``target`` (B, 2, h, w), in units of ``unit`` (the head's
+    depth-gap unit), over the pixels whose ray meets the scan (``target`` is NaN
+    elsewhere). Without ``quantiles`` (K = 1) the L1 error; with them, twice the
+    pinball loss of map k at quantile k (the factor makes quantile 0.5 the L1 error),
+    averaged over the maps."""
+    k = max(1, len(quantiles))
+    t = target.repeat_interleave(k, 1)  # (B, 2K, h, w): the front's K targets, then the back's
+    valid = torch.isfinite(t)
+    count = valid.sum()
+    if count == 0:
         return target.new_zeros(())
-    t = target[valid]
-    return sum((p.float()[valid] - t).abs().mean() for p in pred) / (len(pred) * unit)
+    q = torch.tensor(quantiles * 2 if quantiles else (0.5, 0.5), dtype=torch.float32, device=target.device)
+    q = q[None, :, None, None]
+    t = torch.where(valid, t, torch.zeros_like(t)).float()
+    total = 0.0
+    for p in pred:
+        e = torch.where(valid, t - p.float(), torch.zeros_like(t))
+        total = total + (2 * torch.maximum(q * e, (q - 1) * e)).sum() / count
+    return total / (len(pred) * unit)
 
 
 def facing_loss(pred: list[torch.Tensor], target: torch.Tensor) -> torch.Tensor:
@@ -189,10 +202,13 @@ def validate(model, items: list[dict], device, batch_size: int = 4,
              memory_format: torch.memory_format = torch.contiguous_format) -> dict[str, float]:
     """Scores of the last stack on fixed validation items (points thresholded at 0.5)
     and, for a model with depth maps, their mean absolute error in cm
-    (``depth_front_cm``, ``depth_back_cm``) over the pixels that see the scan; for a
-    model with ``facing``, the mean angle of its facing error (``facing_deg``)."""
+    (``depth_front_cm``, ``depth_back_cm``; the maps nearest quantile 0.5) over the
+    pixels that see the scan; with ``depth_quantiles``, the share of those pixels whose
+    true depth lies below each quantile's maps, front and back together
+    (``depth_below_q<q>``: near q when the quantiles are calibrated); for a model with
+    ``facing``, the mean angle of its facing error (``facing_deg``)."""
     model.eval()
-    preds, labs, errors, facing_deg = [], [], [], []
+    preds, labs, errors, facing_deg, below = [], [], [], [], []
     for s in range(0, len(items), batch_size):
         b = _collate(items[s : s + batch_size])
         net = model.module if hasattr(model, "module") else model
@@ -201,10 +217,15 @@ def validate(model, items: list[dict], device, batch_size: int = 4,
         occ = net.query(maps, b["points"].to(device))
         preds.append(occ.float().cpu() > 0.5)
         labs.append(b["labels"] > 0.5)
-        depth = net.depth_maps(maps[-1:])
+        depth = net.central_depth_maps(maps[-1:])
         if depth and "depth" in b:
             err = (depth[0].float().cpu() - b["depth"]).abs() * b["metres_per_unit"][:, None, None, None] * 100
             errors.append(err.transpose(0, 1).reshape(2, -1))
+            k = net.cfg.depth_map_count
+            if net.cfg.depth_quantiles:  # (B, 2, K, h, w) true depth below each map; NaN where no surface
+                d = net.depth_maps(maps[-1:])[0].float().cpu().unflatten(1, (2, k))
+                t = b["depth"][:, :, None].expand_as(d)
+                below.append(torch.where(torch.isfinite(t), (t < d).float(), torch.nan).transpose(0, 2).reshape(k, -1))
         facing = net.facings(maps[-1:])
         if facing and "facing" in b:
             facing_deg.append(facing_error_deg(facing[0].cpu(), b["facing"]))
@@ -214,6 +235,10 @@ def validate(model, items: list[dict], device, batch_size: int = 4,
         err = torch.cat(errors, 1)
         for name, e in zip(("depth_front_cm", "depth_back_cm"), err):
             scores[name] = float(e[torch.isfinite(e)].mean())
+    if below:
+        net = model.module if hasattr(model, "module") else model
+        for q, share in zip(net.cfg.depth_quantiles, torch.cat(below, 1)):
+            scores[f"depth_below_q{q:g}"] = float(share[torch.isfinite(share)].mean())
     if facing_deg:
         scores["facing_deg"] = float(torch.cat(facing_deg).mean())
     return scores
@@ -288,12 +313,18 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
         # the optional parts a model may grow (never lose): it starts as the model it grew from
         grown = dataclasses.replace(same, depth_maps=model_cfg.depth_maps, facing=model_cfg.facing)
         if not init.cfg.depth_maps:
-            grown = dataclasses.replace(grown, depth_gap_unit=model_cfg.depth_gap_unit)
+            grown = dataclasses.replace(grown, depth_gap_unit=model_cfg.depth_gap_unit,
+                                        depth_quantiles=model_cfg.depth_quantiles)
+        # one depth map per side, split into the model's quantiles
+        split = init.cfg.depth_maps and not init.cfg.depth_quantiles and config_to_dict(
+            dataclasses.replace(same, depth_quantiles=model_cfg.depth_quantiles)) == config_to_dict(model_cfg)
         can_grow = (init.cfg.depth_maps <= model_cfg.depth_maps) and (init.cfg.facing <= model_cfg.facing)
         if config_to_dict(same) == config_to_dict(model_cfg):
             model.load_state_dict(init.state_dict())
         elif (width_factor(init.cfg, model_cfg) or 1) > 1:  # a wider encoder, started as the narrow model
             widen_into(model, init.state_dict(), init.cfg)
+        elif split:
+            quantiles_into(model, init.state_dict())
         elif can_grow and config_to_dict(grown) == config_to_dict(model_cfg):
             grow_into(model, init.state_dict())
             grown_parts = tuple(prefix for prefix, new in (
@@ -374,7 +405,8 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
             running_facing.append(f_loss.item())
             loss = loss + cfg.facing_loss_weight * f_loss
         if depth:
-            d_loss = depth_map_loss(depth, batch["depth"].to(device, non_blocking=True), model_cfg.depth_gap_unit)
+            d_loss = depth_map_loss(depth, batch["depth"].to(device, non_blocking=True), model_cfg.depth_gap_unit,
+                                    model_cfg.depth_quantiles)
             running_depth.append(d_loss.item())
             loss = loss + cfg.depth_loss_weight * d_loss
         if not torch.isfinite(loss):
@@ -434,6 +466,9 @@ def _model_config(cfg: TrainConfig):
         except (OSError, json.JSONDecodeError) as e:
             raise InputError(f"model_config {path}: not a readable JSON file ({e})") from None
         model_cfg = config_from_dict(data, where=f"model_config {path}")
+    if cfg.depth_quantiles:
+        model_cfg = dataclasses.replace(model_cfg, depth_quantiles=tuple(cfg.depth_quantiles))
+        model_cfg.validate()
     if cfg.widen == 1:
         return model_cfg
     return dataclasses.replace(widened_config(model_cfg, cfg.widen), name=f"{model_cfg.name}-x{cfg.widen}")

@@ -31,6 +31,12 @@ class TrainConfig:
                           "integer (2: small's 64 channels become 128); with --init-weights of the narrower model, "
                           "the wide one starts as the same function"},
     )
+    depth_quantiles: tuple[float, ...] = field(
+        default=(),
+        metadata={"help": "give the model config's depth maps these quantiles (e.g. 0.1 0.5 0.9; PifuConfig."
+                          "depth_quantiles); with --init-weights of the model with one map per side, every quantile "
+                          "starts as that map, the same function"},
+    )
     steps: int = field(default=2000, metadata={"help": "optimizer steps"})
     batch_size: int = field(default=4, metadata={"help": "images per step (per process under DDP)"})
     lr: float = field(default=1e-3, metadata={"help": "Adam learning rate"})
@@ -68,8 +74,9 @@ class TrainConfig:
     init_weights: Optional[Path] = field(
         default=None,
         metadata={"help": "start from these weights (a model.safetensors of the same config): fine-tuning, with a fresh optimizer; "
-                          "weights with fewer optional parts (depth maps, facing) or a narrower encoder (the "
-                          "config widened by an integer factor) grow into the model, which starts as theirs"},
+                          "weights with fewer optional parts (depth maps, facing), a narrower encoder (the "
+                          "config widened by an integer factor) or one depth map per side where the model has "
+                          "quantiles grow into the model, which starts as theirs"},
     )
     grown_lr_scale: float = field(
         default=1.0,

@@ -25,7 +25,7 @@ def main(checkpoint: str, root: str, scans: list[str]) -> None:
         for i in (0, 4, 9):
             it = ds.item(i, 0)
             with torch.no_grad():
-                pred = model.depth_maps(model.encode(it["image"][None]))[-1][0, 0].numpy()
+                pred = model.central_depth_maps(model.encode(it["image"][None]))[-1][0, 0].numpy()
             true = it["depth"][0].numpy()
             seen = np.isfinite(true)
             err = np.abs(pred - true) * it["metres_per_unit"] * 100

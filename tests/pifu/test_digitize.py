@@ -148,10 +148,12 @@ def test_frames_with_and_without_camera(tmp_path, tiny_model_file):
     assert rec.field(p).bounds.lo == pytest.approx(tuple(lo))
 
 
-def test_depth_carving_zeroes_occupancy_outside_the_predicted_interval(tmp_path, tiny_config):
+@pytest.mark.parametrize("quantiles", [(), (0.1, 0.5, 0.9)])
+def test_depth_carving_zeroes_occupancy_outside_the_predicted_interval(tmp_path, tiny_config, quantiles):
     """With a depth margin, the field is the uncarved field between the predicted front
-    depth minus the margin and the back depth plus it, and zero outside; a model
-    without depth maps refuses a margin, and inf means no carving."""
+    depth minus the margin and the back depth plus it, and zero outside (with depth
+    quantiles: the lowest front and the highest back map); a model without depth maps
+    refuses a margin, and inf means no carving."""
     import dataclasses
 
     import torch
@@ -159,14 +161,17 @@ def test_depth_carving_zeroes_occupancy_outside_the_predicted_interval(tmp_path,
     from pifu import load
     from pifu.digitize import PifuField
 
-    cfg = dataclasses.replace(tiny_config(), depth_maps=True)
+    cfg = dataclasses.replace(tiny_config(), depth_maps=True, depth_quantiles=quantiles)
     rec = load(save_model(tmp_path / "d.safetensors", build_model(cfg), cfg, {"step": 0}))
     img, mask = _person_image()
     s = load_subject(_write(tmp_path / "rgb.png", img), _write(tmp_path / "m.png", mask.astype(np.uint8) * 255))
     p = prepare_image(s, rec.config, subject_size_m=1.7)
     maps = rec.field(p).maps
     c = cfg.encoder.channels
-    maps[-1][:, c], maps[-1][:, c + 1] = -0.2, 0.3  # known front and back depths (normalised)
+    # known front and back depths (normalised): the interval -0.2 to 0.3
+    fronts, backs = ((-0.2,), (0.3,)) if not quantiles else ((-0.1, -0.2, -0.15), (0.2, 0.3, 0.25))
+    for j, (f, b) in enumerate(zip(fronts, backs)):
+        maps[-1][:, c + j], maps[-1][:, c + len(fronts) + j] = f, b
     plain = PifuField(rec.model, maps, p.frame, 0.5)
     margin_m = 0.1
     carved = PifuField(rec.model, maps, p.frame, 0.5, depth_margin_m=margin_m)
@@ -316,11 +321,12 @@ def test_silhouette_fill_lifts_every_masked_ray_to_the_level(tmp_path, tiny_mode
     # same gain as querying every sample (the reference)
     import dataclasses
 
-    cfg = dataclasses.replace(rec.config, depth_maps=True)
+    cfg = dataclasses.replace(rec.config, depth_maps=True, depth_quantiles=(0.25, 0.75))
     deep = load(save_model(tmp_path / "d.safetensors", build_model(cfg), cfg, {"step": 0}))
     dmaps = deep.field(prepare_image(s, deep.config, subject_size_m=1.7)).maps
     c = cfg.encoder.channels
-    dmaps[-1][:, c], dmaps[-1][:, c + 1] = -0.2, 0.1  # a slab of the cube: most samples are carved
+    # a slab of the cube, -0.2 to 0.1 (the outer of two quantile maps a side): most samples are carved
+    dmaps[-1][:, c], dmaps[-1][:, c + 1], dmaps[-1][:, c + 2], dmaps[-1][:, c + 3] = -0.2, -0.1, 0.0, 0.1
     carved = PifuField(deep.model, dmaps, p.frame, 0.9, 0.05, mask=p.mask, silhouette_fill=fill)
     assert carved.fill_stats["filled_rays"] > 0
     torch.testing.assert_close(carved._gain, carved._fill_gain(p.mask, fill, skip_carved=False))

@@ -113,6 +113,37 @@ def test_init_weights_fine_tunes_and_grows_optional_parts(tiny_set, tiny_config,
         torch.testing.assert_close(b.query(b.encode(img), pts), a.query(a.encode(img), pts), rtol=0, atol=1e-5)
 
 
+def test_depth_quantiles_split_one_map_and_report_their_coverage(tiny_set, tiny_config, tmp_path):
+    """--depth-quantiles with --init-weights of a one-map model starts as that model;
+    validation reports, per quantile, the share of true depths below its maps (all
+    maps equal at the start, so the same share for every quantile), and training parts
+    the maps in quantile order."""
+    import dataclasses
+
+    one = dataclasses.replace(tiny_config(), depth_maps=True)
+    train(_cfg(tiny_set, tmp_path / "a", steps=2, val_every=2, checkpoint_every=2), model_config=one)
+    src = tmp_path / "a" / "model.safetensors"
+    (tmp_path / "one.json").write_text(json.dumps(config_to_dict(one)))
+    q = (0.1, 0.5, 0.9)
+    kw = dict(val_every=1, checkpoint_every=1, init_weights=src, model_config=tmp_path / "one.json", depth_quantiles=q)
+    train(_cfg(tiny_set, tmp_path / "b", steps=1, lr=1e-12, **kw))
+    a, _ = load_model(src)
+    b, _ = load_model(tmp_path / "b" / "model.safetensors")
+    assert b.cfg.depth_quantiles == q
+    img, pts = torch.randn(1, 3, 64, 64), torch.rand(1, 200, 3) * 2 - 1
+    with torch.no_grad():
+        torch.testing.assert_close(b.query(b.encode(img), pts), a.query(a.encode(img), pts), rtol=0, atol=1e-5)
+    val = [r for r in _log(tmp_path / "b") if r["event"] == "val"][-1]
+    shares = [val[f"depth_below_q{x:g}"] for x in q]
+    assert 0 < shares[0] < 1 and shares[0] == shares[1] == shares[2]
+    train(_cfg(tiny_set, tmp_path / "c", steps=60, lr=2e-3, **kw))
+    val = [r for r in _log(tmp_path / "c") if r["event"] == "val"][-1]
+    shares = [val[f"depth_below_q{x:g}"] for x in q]
+    assert shares[0] < shares[1] < shares[2], shares
+    with pytest.raises(InputError, match="depth_quantiles"):
+        train(_cfg(tiny_set, tmp_path / "d", steps=1, depth_quantiles=(0.9, 0.1)), model_config=None)
+
+
 def test_grown_parts_learn_at_their_own_rate_and_resume_with_it(tiny_set, tiny_config, tmp_path):
     """--grown-lr-scale: Adam's first step moves every weight by about the rate, so the
     grown facing head moves by about scale x rate and the rest by about the rate; a

@@ -17,7 +17,8 @@ def _noisy(model):
 
 
 @pytest.mark.parametrize("factor", [2, 3])
-@pytest.mark.parametrize("parts", [dict(), dict(depth_maps=True), dict(depth_maps=True, facing=True)])
+@pytest.mark.parametrize("parts", [dict(), dict(depth_maps=True), dict(depth_maps=True, facing=True),
+                                   dict(depth_maps=True, facing=True, depth_quantiles=(0.1, 0.5, 0.9))])
 def test_widened_model_computes_the_narrow_model(tiny_config, factor, parts):
     cfg = dataclasses.replace(tiny_config(), **parts)
     torch.manual_seed(0)
