@@ -87,7 +87,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, group
 
 def _show(value: Any) -> str:
     if isinstance(value, (tuple, list)):
-        return " ".join(str(v) for v in value)
+        return " ".join(str(v) for v in value) if value else "none"
     return str(value)
 
 

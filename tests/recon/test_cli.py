@@ -20,6 +20,23 @@ def test_help_lists_verbs(capsys):
     assert "extract" in out and "bench" in out and "Extract a mesh from a field" in out
 
 
+def test_help_shows_each_default_and_an_empty_one_as_none():
+    import argparse
+    from dataclasses import dataclass, field
+
+    from recon.cliargs import add_dataclass_arguments
+
+    @dataclass
+    class Options:
+        names: tuple[str, ...] = field(default=(), metadata={"help": "names to keep"})
+        sizes: tuple[int, ...] = field(default=(2, 3), metadata={"help": "sizes"})
+
+    parser = argparse.ArgumentParser()
+    add_dataclass_arguments(parser, Options)
+    text = " ".join(parser.format_help().split())
+    assert "names to keep (default: none)" in text and "sizes (default: 2 3)" in text
+
+
 def test_console_module_runs():
     proc = subprocess.run([sys.executable, "-m", "recon.cli", "extract", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0
