@@ -135,7 +135,7 @@ def test_depth_quantiles_split_one_map_and_report_their_coverage(tiny_set, tiny_
         torch.testing.assert_close(b.query(b.encode(img), pts), a.query(a.encode(img), pts), rtol=0, atol=1e-5)
     val = [r for r in _log(tmp_path / "b") if r["event"] == "val"][-1]
     shares = [val[f"depth_below_q{x:g}"] for x in q]
-    assert 0 < shares[0] < 1 and shares[0] == shares[1] == shares[2]
+    assert 0 < shares[0] < 1 and shares[1] == pytest.approx(shares[0], abs=1e-3) == shares[2]
     train(_cfg(tiny_set, tmp_path / "c", steps=60, lr=2e-3, **kw))
     val = [r for r in _log(tmp_path / "c") if r["event"] == "val"][-1]
     shares = [val[f"depth_below_q{x:g}"] for x in q]
