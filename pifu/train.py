@@ -209,9 +209,9 @@ def validate(model, items: list[dict], device, batch_size: int = 4,
     ``facing``, the mean angle of its facing error (``facing_deg``)."""
     model.eval()
     preds, labs, errors, facing_deg, below = [], [], [], [], []
+    net = model.module if hasattr(model, "module") else model
     for s in range(0, len(items), batch_size):
         b = _collate(items[s : s + batch_size])
-        net = model.module if hasattr(model, "module") else model
         img = b["image"].to(device).contiguous(memory_format=memory_format)
         maps = net.encode(img)
         occ = net.query(maps, b["points"].to(device))
@@ -236,7 +236,6 @@ def validate(model, items: list[dict], device, batch_size: int = 4,
         for name, e in zip(("depth_front_cm", "depth_back_cm"), err):
             scores[name] = float(e[torch.isfinite(e)].mean())
     if below:
-        net = model.module if hasattr(model, "module") else model
         for q, share in zip(net.cfg.depth_quantiles, torch.cat(below, 1)):
             scores[f"depth_below_q{q:g}"] = float(share[torch.isfinite(share)].mean())
     if facing_deg:
