@@ -198,6 +198,16 @@ def _dist_setup(device_kind: str):
 
 
 @torch.no_grad()
+def validation_items(data: Path, model_cfg, sampling, scans: list[str], seed: int) -> list[dict]:
+    """The fixed items a run with ``seed`` validates on: every view of ``scans`` in the set
+    ``data``, unaugmented, with sample points drawn from seed + 1 (so that another model
+    can be scored on exactly a run's validation, docs/diagnostics/validate_checkpoint.py)."""
+    depth_size = model_cfg.image_size // model_cfg.encoder.downsample if model_cfg.depth_maps else 0
+    ds = SingleImageDataset(data, model_cfg.image_size, model_cfg.margin, sampling, None,
+                            scans=scans, seed=seed + 1, depth_map_size=depth_size)
+    return [ds.item(i, 0) for i in range(len(ds))]
+
+
 def validate(model, items: list[dict], device, batch_size: int = 4,
              memory_format: torch.memory_format = torch.contiguous_format) -> dict[str, float]:
     """Scores of the last stack on fixed validation items (points thresholded at 0.5)
@@ -347,9 +357,7 @@ def train(cfg: TrainConfig, model_config=None) -> dict:
     depth_size = model_cfg.image_size // model_cfg.encoder.downsample if model_cfg.depth_maps else 0
     ds = SingleImageDataset(cfg.data, model_cfg.image_size, model_cfg.margin, cfg.sampling, cfg.augment,
                             scans=train_scans, seed=cfg.seed, depth_map_size=depth_size)
-    val_ds = SingleImageDataset(cfg.data, model_cfg.image_size, model_cfg.margin, cfg.sampling, None,
-                                scans=val_scans, seed=cfg.seed + 1, depth_map_size=depth_size)
-    val_items = [val_ds.item(i, 0) for i in range(len(val_ds))]
+    val_items = validation_items(cfg.data, model_cfg, cfg.sampling, val_scans, cfg.seed)
     warm = None
     if cfg.facing_warmup_views and "facing_head." in grown_parts and not cfg.resume:
         warm = warm_up_facing(model, ds, val_items, views=cfg.facing_warmup_views, steps=cfg.facing_warmup_steps,

@@ -14,7 +14,7 @@ import torch
 from pifu.checkpoint import load_model, load_training_state, read_model_info, save_model
 from pifu.config import config_to_dict, named_config
 from pifu.model import build_model
-from pifu.train import binary_scores, depth_map_loss, occupancy_loss, train
+from pifu.train import binary_scores, depth_map_loss, occupancy_loss, train, validate, validation_items
 from pifu.train_config import TrainConfig
 from pifu.widen import widened_config
 from pifu.data import AugmentConfig, SamplingConfig
@@ -65,6 +65,25 @@ def test_depth_maps_train_and_are_validated(tiny_set, tiny_config, tmp_path):
     assert all("depth_loss" in r for r in log if r["event"] == "train")
     model, _ = load_model(tmp_path / "run" / "model.safetensors")
     assert model.cfg.depth_maps and scores["depth_front_cm"] == vals[-1]["depth_front_cm"]
+
+
+def test_a_saved_model_scores_again_on_the_runs_own_validation_items(tiny_set, tiny_config, tmp_path):
+    """validation_items rebuilds exactly the items a run validated on (its scans, sampling
+    and seed), so the saved model scores there what the run logged; another seed draws
+    other points."""
+    import dataclasses
+
+    cfg = _cfg(tiny_set, tmp_path / "run", steps=5, val_every=5, seed=3)
+    train(cfg, model_config=dataclasses.replace(tiny_config(), depth_maps=True))
+    log = _log(tmp_path / "run")
+    model, _ = load_model(tmp_path / "run" / "model.safetensors")
+    items = validation_items(tiny_set, model.cfg, cfg.sampling, log[0]["val_scans"], cfg.seed)
+    scores = validate(model, items, torch.device("cpu"))
+    logged = [r for r in log if r["event"] == "val"][-1]
+    for k in ("iou", "precision", "recall", "depth_front_cm", "depth_back_cm"):
+        assert scores[k] == pytest.approx(logged[k], abs=1e-4), k
+    other = validation_items(tiny_set, model.cfg, cfg.sampling, log[0]["val_scans"], cfg.seed + 1)
+    assert not torch.equal(other[0]["points"], items[0]["points"])
 
 
 def test_init_weights_fine_tunes_and_grows_optional_parts(tiny_set, tiny_config, tmp_path):
