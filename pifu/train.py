@@ -197,7 +197,6 @@ def _dist_setup(device_kind: str):
     return dist.get_rank(), dist.get_world_size(), dist
 
 
-@torch.no_grad()
 def validation_items(data: Path, model_cfg, sampling, scans: list[str], seed: int) -> list[dict]:
     """The fixed items a run with ``seed`` validates on: every view of ``scans`` in the set
     ``data``, unaugmented, with sample points drawn from seed + 1 (so that another model
@@ -208,6 +207,7 @@ def validation_items(data: Path, model_cfg, sampling, scans: list[str], seed: in
     return [ds.item(i, 0) for i in range(len(ds))]
 
 
+@torch.no_grad()
 def validate(model, items: list[dict], device, batch_size: int = 4,
              memory_format: torch.memory_format = torch.contiguous_format) -> dict[str, float]:
     """Scores of the last stack on fixed validation items (points thresholded at 0.5)
