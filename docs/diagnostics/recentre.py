@@ -41,13 +41,13 @@ def main(bench_dir: str, views_dir: str) -> None:
         pts, _ = trimesh.sample.sample_surface(mesh, 20_000, seed=0)
         shift_median = float(axis @ look_at - np.median(pts @ axis))
         v0 = mesh.vertices.copy()
-        before = evaluate_meshes(mesh, gt, cfg).chamfer_cm
+        before = r["chamfer_cm"]  # the bench's own score of this mesh (the same samples: the evaluator is seeded)
         row = [before]
         for s in (shift, shift_median):
             mesh.vertices = v0 + s * axis
             row += [evaluate_meshes(mesh, gt, cfg).chamfer_cm, s * 100]
         out.append(row)
-        print(f"{r['scan']}/{r['view']} ({r['pose']}): Chamfer {before:.3f} (bench {r['chamfer_cm']:.3f}) cm; "
+        print(f"{r['scan']}/{r['view']} ({r['pose']}): Chamfer {before:.3f} cm; "
               f"subject centre {row[2]:+.1f} cm -> {row[1]:.3f}; depth median {row[4]:+.1f} cm -> {row[3]:.3f}",
               flush=True)
     a = np.array(out)
