@@ -21,6 +21,7 @@ from recon.errors import InputError
 from recon.extract import ExtractConfig, Extractor
 from recon.field import Bounds, MeshField
 from recon.io import atomic_output, check_output_path, write_json
+from recon.meshquery import MeshQuery
 
 __all__ = ["run_bench_extract", "human_field", "chamfer_cm"]
 
@@ -37,18 +38,13 @@ def human_field(pose: str = "a-pose", margin: float = 0.05) -> MeshField:
 def chamfer_cm(a, b, samples: int = 100_000, seed: int = 0) -> float:
     """Symmetric point-to-surface Chamfer (mean of both one-sided means), in cm.
 
-    Area-weighted surface samples, exact point-to-triangle distances by open3d. A
-    stand-in until the evaluator of ``eval.metrics`` exists; same definition."""
-    import open3d as o3d
+    Area-weighted surface samples, exact point-to-triangle distances
+    (:meth:`recon.meshquery.MeshQuery.distance`, open3d)."""
     import trimesh
 
     def one_sided(src, dst) -> float:
         pts, _ = trimesh.sample.sample_surface(src, samples, seed=seed)
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(
-            o3d.core.Tensor(np.asarray(dst.vertices, np.float32)), o3d.core.Tensor(np.asarray(dst.faces, np.uint32))
-        )
-        return float(scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy().mean())
+        return float(MeshQuery.from_trimesh(dst).distance(pts).mean())
 
     return 100.0 * 0.5 * (one_sided(a, b) + one_sided(b, a))
 

@@ -32,7 +32,7 @@ import tempfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -64,12 +64,6 @@ class SingleImageSetConfig:
     margin: float = field(
         default=1.1, metadata={"help": "view size = margin x the subject's extent about the look-at point"}
     )
-    look_at: Literal["subject", "box"] = field(
-        default="subject",
-        metadata={"help": "what the cameras look at, which is the depth convention of the set: the subject's centre "
-                          "(surface median; eval.datasets.subject_centre) or the scan's bounding-box centre (sets "
-                          "written before 2026-12-15)"},
-    )
     textured_background_fraction: float = field(
         default=0.5, metadata={"help": "fraction of views with a procedural textured background"}
     )
@@ -85,8 +79,6 @@ class SingleImageSetConfig:
             raise InputError(f"pitches_deg: expected pitches within [-60, 60], got {list(self.pitches_deg)}")
         if not self.margin > 0:
             raise InputError(f"margin: expected a positive factor (1.1 leaves 5% around the subject), got {self.margin}")
-        if self.look_at not in ("subject", "box"):
-            raise InputError(f"look_at: expected 'subject' or 'box', got {self.look_at!r}")
         if self.workers < 1:
             raise InputError(f"workers: expected at least 1, got {self.workers}")
 
@@ -103,7 +95,7 @@ def subject_centre(mesh, samples: int = 20_000) -> np.ndarray:
     Why not the box centre: a stride, an arm reaching forward or a skirt moves a
     person's box centre away from the torso, in the depth a single front image cannot
     see. Over the 96 held-out benchmark views, the surface's median depth lay 5.4 cm
-    (std) and up to 21 cm from the box centre's (docs/PIFU.md). The surface median
+    (std) and up to 21 cm from the box centre's. The surface median
     stays with the torso, which the image does show. (PIFu centres its scans on their
     vertex median.)"""
     import trimesh
@@ -186,7 +178,7 @@ def render_views(mesh, views: Sequence[tuple[int, float, float]], cfg: SingleIma
     mapping file names to arrays or JSON-able dicts. Deterministic in ``rng_seed`` and
     the view's index (so a resumed run renders a view exactly as a full run would)."""
     renderer = Renderer(mesh)
-    center = subject_centre(mesh) if cfg.look_at == "subject" else mesh.bounds.mean(0)
+    center = subject_centre(mesh)  # the look-at point, the depth convention of the set
     size = turntable_size(mesh, center, cfg.margin)
     for k, yaw, pitch in views:
         rng = np.random.default_rng([*rng_seed, k])

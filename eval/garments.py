@@ -82,8 +82,10 @@ import numpy as np
 import torch
 
 from recon.body import PosedBody
-from recon.errors import InputError, require
+from recon.checks import is_number
+from recon.errors import InputError
 from recon.field import Bounds, Field, FieldKind
+from recon.meshquery import MeshQuery
 
 __all__ = [
     "GARMENT_TYPES",
@@ -248,10 +250,6 @@ _SCLERA = (235, 230, 222)
 _PUPIL = (15, 12, 12)
 
 
-def _is_real(value: Any) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-
-
 def _check_rgb(what: str, value: Any) -> tuple[int, int, int]:
     try:
         arr = np.asarray(value)
@@ -259,7 +257,7 @@ def _check_rgb(what: str, value: Any) -> tuple[int, int, int]:
         arr = np.empty(0)
     if (
         arr.shape != (3,)
-        or not all(_is_real(v) and float(v).is_integer() and 0 <= v <= 255 for v in arr.tolist())
+        or not all(is_number(v) and float(v).is_integer() and 0 <= v <= 255 for v in arr.tolist())
     ):
         raise InputError(f"{what}: expected an RGB triple of integers in [0, 255], got {value!r}")
     return tuple(int(v) for v in arr.tolist())
@@ -276,7 +274,7 @@ def _check_params(
     out = {}
     for name, (default, lo, hi, meaning) in table.items():
         value = params.get(name, default)
-        if not (_is_real(value) and math.isfinite(float(value)) and lo <= float(value) <= hi):
+        if not (is_number(value) and math.isfinite(float(value)) and lo <= float(value) <= hi):
             raise InputError(f"{what}: parameter '{name}' ({meaning}) must be in [{lo}, {hi}], got {value!r}")
         out[name] = float(value)
     return out
@@ -307,7 +305,7 @@ class Garment:
         object.__setattr__(self, "pattern_colour", _check_rgb(f"{what}: pattern_colour", self.pattern_colour))
         if self.pattern not in PATTERNS:
             raise InputError(f"{what}: unknown pattern {self.pattern!r}; valid patterns: {', '.join(PATTERNS)}")
-        if not (_is_real(self.pattern_scale) and 0.005 <= float(self.pattern_scale) <= 0.5):
+        if not (is_number(self.pattern_scale) and 0.005 <= float(self.pattern_scale) <= 0.5):
             raise InputError(f"{what}: pattern_scale must be in [0.005, 0.5] m, got {self.pattern_scale!r}")
         object.__setattr__(self, "pattern_scale", float(self.pattern_scale))
         object.__setattr__(self, "params", _check_params(what, self.params, GARMENT_PARAMS[self.type]))
@@ -402,14 +400,12 @@ def _group(names: Sequence[str], prefixes: Sequence[str], side: str | None = Non
 
 
 class BodySurface:
-    """A posed body prepared for garments: closest-point queries (open3d), signed
+    """A posed body prepared for garments: closest-point queries (:class:`MeshQuery`), signed
     distances (pseudonormals), rest-space coordinates (``R``), the body coordinates of
     the module docstring (``s_arm``, ``s_leg``, ``u``), part weights per vertex and the
     coverage rules of the garments."""
 
     def __init__(self, posed: PosedBody) -> None:
-        o3d = require("open3d", "synthetic scans")
-        self._o3d = o3d
         self.posed = posed
         self.V = np.ascontiguousarray(posed.vertices, dtype=np.float32)
         self.V64 = self.V.astype(np.float64)
@@ -455,23 +451,10 @@ class BodySurface:
         # are separate closed components that would flip the pseudonormal sign nearby);
         # colours query every component (eyes get their own colours).
         self.F_all = self.F
-        self.F = self._largest_component(self.F_all)
-        self._scenes = {}
-        for key, faces in (("main", self.F), ("all", self.F_all)):
-            scene = o3d.t.geometry.RaycastingScene()
-            scene.add_triangles(o3d.core.Tensor(self.V), o3d.core.Tensor(faces.astype(np.uint32)))
-            self._scenes[key] = (scene, faces)
-
-    def _largest_component(self, F: np.ndarray) -> np.ndarray:
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
-        n = len(self.V)
-        e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]]])
-        _, labels = connected_components(coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)), directed=False)
-        flab = labels[F[:, 0]]
-        big = np.bincount(flab).argmax()
-        return np.ascontiguousarray(F[flab == big])
+        every = MeshQuery(self.V64, self.F_all, name="posed body")
+        labels = every.components(by="vertex")
+        self.F = np.ascontiguousarray(self.F_all[labels == np.bincount(labels).argmax()])
+        self._queries = {"all": every, "main": MeshQuery(self.V64, self.F, name="posed body (main surface)")}
 
     # -- posed-space landmarks ---------------------------------------------------------
     def joint(self, name: str) -> np.ndarray:
@@ -494,15 +477,12 @@ class BodySurface:
         """Closest points on the main body surface (``everything``: on every component,
         eyeballs included): ``dist`` (unsigned), ``prim`` (triangle ids), ``bary`` (N, 3)
         barycentric weights, ``point`` (N, 3), ``corners`` (N, 3) vertex ids."""
-        scene, faces = self._scenes["all" if everything else "main"]
-        q = np.ascontiguousarray(points, dtype=np.float32)
-        r = scene.compute_closest_points(self._o3d.core.Tensor(q))
-        cp = r["points"].numpy()
-        prim = r["primitive_ids"].numpy().astype(np.int64)
-        uv = r["primitive_uvs"].numpy().astype(np.float64)
-        bary = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], 1)
-        dist = np.linalg.norm(q - cp, axis=1)
-        return {"dist": dist, "prim": prim, "bary": bary, "point": cp, "corners": faces[prim]}
+        query = self._queries["all" if everything else "main"]
+        c = query.closest_points(points)
+        return {
+            "dist": c.distance, "prim": c.triangle, "bary": c.barycentric, "point": c.points,
+            "corners": query.faces[c.triangle],
+        }  # fmt: skip
 
     def _pseudonormals(self) -> None:
         """Angle-weighted pseudonormals of faces, edges and vertices (Baerentzen and

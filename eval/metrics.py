@@ -42,6 +42,7 @@ import trimesh
 
 from recon.errors import InputError, require
 from recon.io import MESH_SUFFIXES, atomic_output, check_output_path, read_mesh, write_json
+from recon.meshquery import MeshQuery
 
 __all__ = [
     "DEFINITION_VERSION",
@@ -53,14 +54,12 @@ __all__ = [
     "evaluate_folders",
     "sample_surface",
     "point_to_surface_distance",
-    "SurfaceDistance",
     "fscore",
     "volume_iou",
     "normal_metrics",
     "align_prediction",
     "summary",
     "empty_distance_cap_m",
-    "TABLE_COLUMNS",
 ]
 
 #: Changes whenever a definition changes (numbers with different versions are not comparable).
@@ -443,31 +442,16 @@ def _sample(mesh: _Mesh, count: int, seed: int, stream: int) -> tuple[np.ndarray
     return points, face
 
 
-class SurfaceDistance:
-    """Exact unsigned point-to-triangle distances to one mesh (open3d ``RaycastingScene``).
-
-    open3d works in float32; coordinates are taken relative to ``origin`` (default: the
-    mesh's bounding-box centre) first, so that the rounding error stays ~1e-7 of the
+def _surface(mesh: _Mesh, origin: np.ndarray, what: str = "mesh") -> MeshQuery:
+    """Exact point-to-triangle distances to ``mesh`` (open3d works in float32): coordinates
+    are taken relative to ``origin`` first, so that the rounding error stays ~1e-7 of the
     object's size (about 0.1 um for a person) wherever the object lies."""
+    return MeshQuery(mesh.vertices, mesh.faces, origin=origin, name=what)
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, origin: np.ndarray | None = None) -> None:
-        o3d = require("open3d", "point-to-surface distances")
-        vertices = np.asarray(vertices, np.float64)
-        if origin is None:
-            origin = (vertices.min(0) + vertices.max(0)) / 2 if len(vertices) else np.zeros(3)
-        self.origin = np.asarray(origin, np.float64)
-        self._o3d = o3d
-        self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(
-            o3d.core.Tensor(np.ascontiguousarray(vertices - self.origin, dtype=np.float32)),
-            o3d.core.Tensor(np.ascontiguousarray(faces, dtype=np.uint32)),
-        )
 
-    def __call__(self, points: np.ndarray) -> np.ndarray:
-        query = np.ascontiguousarray(np.asarray(points, np.float64) - self.origin, dtype=np.float32)
-        if len(query) == 0:
-            return np.zeros(0)
-        return self.scene.compute_distance(self._o3d.core.Tensor(query)).numpy().astype(np.float64)
+def _distances(query: MeshQuery, points: np.ndarray) -> np.ndarray:
+    """Unsigned distances (m, float64) from ``points`` (N, 3) to the mesh of ``query``."""
+    return query.distance(points).astype(np.float64)
 
 
 def point_to_surface_distance(
@@ -479,7 +463,7 @@ def point_to_surface_distance(
     prepared = mesh if isinstance(mesh, _Mesh) else _prepare(mesh, "mesh", "m", allow_empty=False, notes=[])
     points = np.asarray(points, np.float64).reshape(-1, 3)
     if backend == "open3d":
-        return SurfaceDistance(prepared.vertices, prepared.faces, (prepared.lo + prepared.hi) / 2)(points)
+        return _distances(_surface(prepared, (prepared.lo + prepared.hi) / 2), points)
     if backend == "igl":
         igl = require("igl", "reference point-to-surface distances")
         sq, _, _ = igl.point_mesh_squared_distance(points, prepared.vertices, prepared.faces)
@@ -504,12 +488,7 @@ def fscore(pred_to_gt: np.ndarray, gt_to_pred: np.ndarray, threshold: float) -> 
 def _inside(mesh: _Mesh, points: np.ndarray, origin: np.ndarray) -> np.ndarray:
     if mesh.empty:
         return np.zeros(len(points), bool)
-    igl = require("igl", "the volumetric IoU (winding numbers)")
-    w = igl.fast_winding_number(
-        np.ascontiguousarray(mesh.vertices - origin), np.ascontiguousarray(mesh.faces, dtype=np.int64),
-        np.ascontiguousarray(points - origin),
-    )
-    return np.asarray(w) > 0.5
+    return MeshQuery(mesh.vertices, mesh.faces, origin=origin, name="mesh (IoU)").inside(points)
 
 
 def volume_iou(
@@ -828,10 +807,10 @@ def evaluate_meshes(
     gt_pts, _ = _sample(g, config.samples, config.seed, _STREAM_GT)
     seconds["sample"] = time.perf_counter() - t
     t = time.perf_counter()
-    to_gt = SurfaceDistance(g.vertices, g.faces, origin)
-    to_pred = SurfaceDistance(p.vertices, p.faces, origin)
-    d_pred_gt = to_gt(pred_pts)
-    d_gt_pred = to_pred(gt_pts)
+    to_gt = _surface(g, origin, "GT mesh")
+    to_pred = _surface(p, origin, "prediction")
+    d_pred_gt = _distances(to_gt, pred_pts)
+    d_gt_pred = _distances(to_pred, gt_pts)
     seconds["distance"] = time.perf_counter() - t
     p2s = 100.0 * float(d_pred_gt.mean())
     p2s_rev = 100.0 * float(d_gt_pred.mean())
@@ -868,7 +847,7 @@ def evaluate_meshes(
     vertex_distances = None
     if vertex_errors:
         t = time.perf_counter()
-        vertex_distances = to_gt(p.vertices)
+        vertex_distances = _distances(to_gt, p.vertices)
         seconds["vertex_errors"] = time.perf_counter() - t
     seconds["total"] = time.perf_counter() - t_start
     return MetricsResult(
@@ -1080,21 +1059,6 @@ def evaluate_files(
 # --------------------------------------------------------------------------------------
 # Folders
 # --------------------------------------------------------------------------------------
-
-#: Columns of the batch tables (after ``name``), in order.
-TABLE_COLUMNS = (
-    "chamfer_cm",
-    "p2s_cm",
-    "p2s_gt_to_pred_cm",
-    "normal",
-    "normal_angle_deg",
-    "silhouette_iou",
-    "fscore_0.5cm",
-    "fscore_1cm",
-    "fscore_2cm",
-    "iou",
-)
-
 
 def _columns(config: EvalConfig) -> list[str]:
     cols = ["chamfer_cm", "p2s_cm", "p2s_gt_to_pred_cm", "normal", "normal_angle_deg", "silhouette_iou"]

@@ -117,6 +117,7 @@ from recon.body import (
     random_pose,
     walk_pose,
 )
+from recon.checks import is_int, is_number
 from recon.errors import FieldError, InputError, OutputExistsError, ReconError, require
 
 __all__ = [
@@ -155,14 +156,6 @@ _SCAN_FILE = "scan.ply"
 _META_FILE = "meta.json"
 
 
-def _is_int(value: Any) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
-
-def _is_real(value: Any) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-
-
 # --------------------------------------------------------------------------------------
 # Specs
 # --------------------------------------------------------------------------------------
@@ -195,15 +188,15 @@ class PoseSpec:
             raise InputError(f"pose kind: unknown {self.kind!r}; valid kinds: {', '.join(POSE_KINDS)}")
         if self.kind == "preset" and self.name not in PRESET_NAMES:
             raise InputError(f"pose: unknown preset {self.name!r}; valid presets: {', '.join(PRESET_NAMES)}")
-        if not (_is_int(self.frames) and self.frames >= 1):
+        if not (is_int(self.frames) and self.frames >= 1):
             raise InputError(f"pose: frames must be a positive integer, got {self.frames!r}")
-        if not (_is_int(self.frame) and 0 <= self.frame < self.frames):
+        if not (is_int(self.frame) and 0 <= self.frame < self.frames):
             raise InputError(f"pose: frame must be an integer in [0, {self.frames - 1}], got {self.frame!r}")
-        if not (_is_real(self.stride) and 0.0 <= self.stride <= 2.0):
+        if not (is_number(self.stride) and 0.0 <= self.stride <= 2.0):
             raise InputError(f"pose: stride must be in [0, 2], got {self.stride!r}")
-        if not _is_int(self.seed):
+        if not is_int(self.seed):
             raise InputError(f"pose: seed must be an integer, got {self.seed!r}")
-        if not (_is_real(self.scale) and 0.0 <= self.scale <= 1.0):
+        if not (is_number(self.scale) and 0.0 <= self.scale <= 1.0):
             raise InputError(f"pose: scale must be in [0, 1], got {self.scale!r}")
         if self.kind == "rotations":
             if not isinstance(self.rotations, Mapping):
@@ -287,7 +280,7 @@ class ScanSpec:
     voxel_size: float = DEFAULT_VOXEL_SIZE
 
     def __post_init__(self) -> None:
-        if not _is_int(self.seed) or self.seed < 0:
+        if not is_int(self.seed) or self.seed < 0:
             raise InputError(f"seed: expected a non-negative integer, got {self.seed!r}")
         ph = self.phenotype
         if isinstance(ph, Mapping):
@@ -317,7 +310,7 @@ class ScanSpec:
 
         object.__setattr__(self, "skin_tone", _check_rgb("skin_tone", self.skin_tone))
         object.__setattr__(self, "eye_colour", _check_rgb("eye_colour", self.eye_colour))
-        if not (_is_real(self.voxel_size) and 0.001 <= float(self.voxel_size) <= 0.03):
+        if not (is_number(self.voxel_size) and 0.001 <= float(self.voxel_size) <= 0.03):
             raise InputError(f"voxel_size: expected metres in [0.001, 0.03], got {self.voxel_size!r}")
         object.__setattr__(self, "voxel_size", float(self.voxel_size))
 
@@ -670,7 +663,7 @@ def random_scan_spec(seed: int, *, voxel_size: float | None = None, tiny: bool =
     bottoms (leggings, shorts, skirt, wide trousers), a jacket over it (20%), shoes
     (70%); hair short, long, bun or none. ``tiny`` (or ``voxel_size``) sets the
     extraction voxel (default :data:`DEFAULT_VOXEL_SIZE`)."""
-    if not _is_int(seed) or seed < 0:
+    if not is_int(seed) or seed < 0:
         raise InputError(f"seed: expected a non-negative integer, got {seed!r}")
     rng = np.random.default_rng([int(seed), 314159])
     anc = rng.dirichlet([1.0, 1.0, 1.0])

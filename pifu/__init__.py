@@ -1,16 +1,15 @@
 """PIFu-style single-image digitization: pixel-aligned implicit functions.
 
-The public surface (the same shape as every method package):
+The public surface, the same as every method package's (:mod:`recon.methods`):
 
-* :class:`PifuConfig` and :func:`named_config` (``"paper"``, ``"small"`` with depth
-  maps, ``"small-pifu"`` without);
-* :func:`build_model` (a :class:`PixelAlignedIF`: stacked-hourglass encoder,
-  pixel-aligned query, occupancy MLP);
-* :func:`train` with :class:`TrainConfig` (one process, or DDP under ``torchrun``);
-* :func:`load` / :func:`load_reconstructor` → :class:`Reconstructor`, whose
-  ``field(prepared)`` is a :class:`recon.field.Field` and ``digitize(image, ...)`` a mesh;
-* :func:`segment_person`: the mask of a person in an image that comes without one
-  (GrabCut seeded by a model of the background; what ``digitize`` falls back to).
+* :class:`PifuConfig` (``Config``) and :func:`named_config` (``"paper"``, ``"small"``);
+  :class:`InferenceConfig`, how a model's occupancy becomes a surface;
+* :func:`build_model`: a :class:`~pifu.model.PixelAlignedIF` (stacked-hourglass
+  encoder, pixel-aligned query, occupancy MLP, depth maps);
+* :func:`train` with :class:`TrainConfig` (one process, or DDP under ``torchrun``;
+  the loop is :mod:`recon.train`'s);
+* :func:`load` → :class:`~pifu.digitize.Reconstructor`, whose ``field(image, ...)`` is a
+  :class:`recon.pipeline.MethodField` and ``digitize(image, ...)`` a mesh.
 
 Heavy modules (torch) load on first use, so importing configs stays cheap.
 """
@@ -19,15 +18,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .config import EncoderConfig, HeadConfig, PifuConfig, named_config
+from .config import EncoderConfig, HeadConfig, InferenceConfig, PifuConfig, named_config
 from .data import AugmentConfig, SamplingConfig
-from .segment import segment_person
 from .train_config import TrainConfig
 
+Config = PifuConfig
+
 __all__ = [
+    "Config",
     "PifuConfig",
     "EncoderConfig",
     "HeadConfig",
+    "InferenceConfig",
     "named_config",
     "SamplingConfig",
     "AugmentConfig",
@@ -35,12 +37,10 @@ __all__ = [
     "build_model",
     "train",
     "load",
-    "load_reconstructor",
-    "segment_person",
     "SHIPPED_CHECKPOINT",
 ]
 
-#: The small model trained by this code on synthetic scans (see docs/PIFU.md).
+#: The small model trained by this code on synthetic scans (docs/PIFU.md, model card).
 SHIPPED_CHECKPOINT = Path(__file__).parent / "weights" / "pifu_small.safetensors"
 
 
@@ -51,22 +51,20 @@ def build_model(cfg: PifuConfig):
 
 
 def train(cfg: TrainConfig) -> dict:
-    from .train import train as _train
+    """Run (or resume) a training run; returns its last validation scores."""
+    from .training import train as _train
 
     return _train(cfg)
 
 
-def load(checkpoint, device="cpu"):
-    from .digitize import load as _load
-
-    return _load(checkpoint, device)
-
-
-def load_reconstructor(checkpoint=None, device="cpu"):
-    """:func:`load` of ``checkpoint``, or of the shipped small model when None."""
+def load(checkpoint=None, device="cpu"):
+    """A :class:`~pifu.digitize.Reconstructor` of ``checkpoint`` (a model.safetensors),
+    or of the shipped small model when None."""
     from recon.errors import InputError
+
+    from .digitize import load as _load
 
     path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
     if checkpoint is None and not path.is_file():
         raise InputError(f"the shipped checkpoint {path} is missing; pass --checkpoint (a model.safetensors)")
-    return load(path, device)
+    return _load(path, device)

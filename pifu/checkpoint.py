@@ -1,11 +1,10 @@
-"""Checkpoints that load without executing code.
+"""Model files that load without executing code.
 
-* ``model.safetensors``: the weights (safetensors never runs code) and, in its
-  metadata, the model config as JSON (:func:`pifu.config.config_to_dict`) plus a
-  JSON ``info`` record (training step, validation scores, the command).
-* ``checkpoint.pt`` (training state for ``--resume``): a dict of tensors and JSON
-  strings written by ``torch.save`` and read with ``torch.load(weights_only=True)``,
-  which refuses any pickle that would construct other objects or call functions.
+``model.safetensors``: the weights (safetensors never runs code) and, in its metadata,
+three JSON records: the model config (:func:`pifu.config.config_to_dict`), the
+:class:`~pifu.config.InferenceConfig` meshes are made with (``recon calibrate`` sets
+it), and ``info`` (training step, validation scores, the command, the calibration).
+The training state for ``--resume`` is the shared trainer's (:mod:`recon.train`).
 """
 
 from __future__ import annotations
@@ -19,21 +18,28 @@ import torch
 from recon.errors import InputError
 from recon.io import current_umask, json_default
 
-from .config import PifuConfig, config_from_dict, config_to_dict
+from .config import InferenceConfig, PifuConfig, config_from_dict, config_to_dict, inference_from_dict
 from .model import PixelAlignedIF, build_model
 
-__all__ = ["save_model", "load_model", "read_model_info", "save_training_state", "load_training_state", "MODEL_FORMAT"]
+__all__ = ["save_model", "load_model", "read_model_info", "MODEL_FORMAT"]
 
-MODEL_FORMAT = "recon-pifu-model/1"
+MODEL_FORMAT = "recon-pifu-model/2"
 
 
-def save_model(path: Path, model: PixelAlignedIF, cfg: PifuConfig, info: dict | None = None) -> Path:
-    """Write weights + config atomically (a temporary file renamed into place)."""
+def save_model(path: Path, model: PixelAlignedIF, cfg: PifuConfig, *, inference: InferenceConfig | None = None,
+               info: dict | None = None) -> Path:
+    """Write weights, config, inference settings and info atomically (a temporary file
+    renamed into place)."""
+    from dataclasses import asdict
+
     from safetensors.torch import save_file
 
     path = Path(path)
+    inference = inference or InferenceConfig()
+    inference.validate()
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    meta = {"format": MODEL_FORMAT, "config": json.dumps(config_to_dict(cfg)), "info": json.dumps(info or {})}
+    meta = {"format": MODEL_FORMAT, "config": json.dumps(config_to_dict(cfg)),
+            "inference": json.dumps(asdict(inference)), "info": json.dumps(info or {}, default=json_default)}
     tmp = path.with_name(f".{path.name}.tmp")
     save_file(state, str(tmp), metadata=meta)
     os.chmod(tmp, 0o666 & ~current_umask())  # safetensors writes 0600; a model file is an ordinary file
@@ -56,23 +62,26 @@ def _open(path: Path):
         ) from None
 
 
-def read_model_info(path: Path) -> tuple[PifuConfig, dict]:
-    """The config and info record of a model file, without loading its weights."""
+def read_model_info(path: Path) -> tuple[PifuConfig, InferenceConfig, dict]:
+    """The config, inference settings and info record of a model file, without loading
+    its weights."""
     f = _open(path)
     meta = f.metadata() or {}
     if meta.get("format") != MODEL_FORMAT:
-        raise InputError(f"checkpoint {path}: expected format {MODEL_FORMAT!r} in its metadata, found {meta.get('format')!r}")
+        raise InputError(f"checkpoint {path}: expected format {MODEL_FORMAT!r} in its metadata, found "
+                         f"{meta.get('format')!r} (a model file of another version of recon)")
     try:
-        cfg_data, info = json.loads(meta["config"]), json.loads(meta.get("info", "{}"))
+        cfg_data, inf_data, info = (json.loads(meta[k]) for k in ("config", "inference", "info"))
     except (KeyError, json.JSONDecodeError) as e:
-        raise InputError(f"checkpoint {path}: its config metadata is missing or not JSON ({e})") from None
-    return config_from_dict(cfg_data, where=f"checkpoint {path}: config"), info
+        raise InputError(f"checkpoint {path}: its metadata is missing a record or is not JSON ({e})") from None
+    return (config_from_dict(cfg_data, where=f"checkpoint {path}: config"),
+            inference_from_dict(inf_data, where=f"checkpoint {path}: inference"), info)
 
 
-def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[PixelAlignedIF, dict]:
+def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[PixelAlignedIF, InferenceConfig, dict]:
     """Build the model its config describes and load the weights (strictly: every
-    tensor present with its shape). Returns ``(model in eval mode, info)``."""
-    cfg, info = read_model_info(path)
+    tensor present with its shape). Returns ``(model in eval mode, inference, info)``."""
+    cfg, inference, info = read_model_info(path)
     f = _open(path)
     state = {k: f.get_tensor(k) for k in f.keys()}
     model = build_model(cfg)
@@ -87,44 +96,4 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[PixelAli
             f"{len(wrong)} of another shape, e.g. {wrong[:3]})"
         )
     model.load_state_dict(state)
-    return model.to(device).eval(), info
-
-
-def save_training_state(path: Path, model: PixelAlignedIF, opt: torch.optim.Optimizer, step: int, cfg: PifuConfig,
-                        train_config: dict) -> Path:
-    path = Path(path)
-    state = {
-        "format": MODEL_FORMAT,
-        "config": json.dumps(config_to_dict(cfg)),
-        "train_config": json.dumps(train_config, default=json_default),
-        "step": int(step),
-        "model": model.state_dict(),
-        "optimizer": opt.state_dict(),
-    }
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
-    return path
-
-
-def load_training_state(path: Path, cfg: PifuConfig | None = None) -> dict:
-    """Read ``checkpoint.pt`` with ``weights_only=True``; a file that needs arbitrary
-    unpickling (e.g. one crafted to run code) is refused with :class:`InputError`."""
-    import pickle
-
-    path = Path(path)
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as e:
-        raise InputError(
-            f"checkpoint {path}: refused, it holds objects other than tensors and plain data "
-            f"(torch.load weights_only=True: {str(e).splitlines()[0]})"
-        ) from None
-    except (RuntimeError, EOFError, OSError) as e:
-        raise InputError(f"checkpoint {path}: not a readable training checkpoint ({e})") from None
-    if not isinstance(state, dict) or state.get("format") != MODEL_FORMAT:
-        raise InputError(f"checkpoint {path}: expected a dict of format {MODEL_FORMAT!r}")
-    saved = config_from_dict(json.loads(state["config"]), where=f"checkpoint {path}: config")
-    if cfg is not None and config_to_dict(saved) != config_to_dict(cfg):
-        raise InputError(f"checkpoint {path}: trained with model config {saved.name!r}, which differs from the requested one")
-    return state
+    return model.to(device).eval(), inference, info

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, Optional
 
 from recon.errors import InputError
 
@@ -17,22 +17,16 @@ __all__ = [
     "EncoderConfig",
     "HeadConfig",
     "PifuConfig",
+    "InferenceConfig",
     "NAMED_CONFIGS",
     "named_config",
     "config_to_dict",
     "config_from_dict",
+    "inference_from_dict",
     "CONFIG_FORMAT",
 ]
 
-CONFIG_FORMAT = "recon-pifu-config/4"
-#: Older formats this code reads, with the values that reproduce their models.
-_UPGRADES = {
-    "recon-pifu-config/1": {"depth_maps": False, "depth_gap_unit": 0.02, "facing": False, "depth_quantiles": []},
-    "recon-pifu-config/2": {"facing": False, "depth_quantiles": []},
-    "recon-pifu-config/3": {"depth_quantiles": []},
-}
-#: The most quantiles a depth map may carry per side.
-MAX_DEPTH_QUANTILES = 9
+CONFIG_FORMAT = "recon-pifu-config/5"
 
 
 @dataclass
@@ -105,21 +99,6 @@ class PifuConfig:
                           "in training) and give the head each point's depth gap to both: depth the occupancy loss "
                           "alone teaches slowly (PIFu: off)"},
     )
-    facing: bool = field(
-        default=False,
-        metadata={"help": "also predict, from every stack's features over the whole image, the direction the subject "
-                          "faces in the view (supervised in training) and give it to the occupancy and depth-map heads: an "
-                          "orthographic image looks alike from the front and the back, and pixel-local features "
-                          "alone hedge between the two depth orders (PIFu: off)"},
-    )
-    depth_quantiles: tuple[float, ...] = field(
-        default=(),
-        metadata={"help": "empty: one front and one back depth map, trained by L1 (their median); q1 < ... < qK "
-                          "in (0, 1): K maps per side, each trained by the pinball loss at its quantile, the head "
-                          "sees the gap to every one, and carving keeps what lies between the front's lowest and "
-                          "the back's highest: a stride one image cannot decide keeps both of its hypotheses "
-                          "(needs depth_maps)"},
-    )
     depth_gap_unit: float = field(
         default=0.02,
         metadata={"help": "normalised depth that makes one unit of the head's depth-gap inputs (0.02: about 2 cm "
@@ -139,29 +118,62 @@ class PifuConfig:
             raise InputError(f"depth_frequencies: expected 0 to 16 octaves, got {self.depth_frequencies}")
         if not self.depth_gap_unit > 0:
             raise InputError(f"depth_gap_unit: expected a positive normalised depth, got {self.depth_gap_unit}")
-        q = list(self.depth_quantiles)
-        if q and not self.depth_maps:
-            raise InputError(f"depth_quantiles: {q} need depth_maps (a model without depth maps has none)")
-        if len(q) > MAX_DEPTH_QUANTILES or not all(0 < a < 1 for a in q) or any(a >= b for a, b in zip(q, q[1:])):
-            raise InputError(f"depth_quantiles: expected at most {MAX_DEPTH_QUANTILES} increasing quantiles in "
-                             f"(0, 1), got {q}")
         if not self.margin >= 1.0:
             raise InputError(f"margin: expected a factor >= 1 around the subject, got {self.margin}")
         self.encoder.validate()
         self.head.validate()
 
     @property
-    def depth_map_count(self) -> int:
-        """Depth maps per side: one per quantile, or the one L1 map (0 without ``depth_maps``)."""
-        return max(1, len(self.depth_quantiles)) if self.depth_maps else 0
-
-    @property
     def feature_dim(self) -> int:
         """Input width of the head: image features, the depth and its sin/cos encoding,
-        the gaps to the predicted front and back depths (``depth_maps``; one per
-        quantile and side), and the predicted facing direction (``facing``), in this order."""
-        return (self.encoder.channels + 1 + 2 * self.depth_frequencies + 2 * self.depth_map_count
-                + (3 if self.facing else 0))
+        and (``depth_maps``) the gaps to the predicted front and back depths, in this order."""
+        return self.encoder.channels + 1 + 2 * self.depth_frequencies + (2 if self.depth_maps else 0)
+
+
+@dataclass
+class InferenceConfig:
+    """How a model's occupancy becomes a surface: stored in its model file (set by
+    ``recon calibrate``) and overridable per call."""
+
+    level: float = field(default=0.5, metadata={"help": "occupancy level of the surface, in (0, 1)"})
+    depth_margin_m: Optional[float] = field(
+        default=None,
+        metadata={"help": "carve away occupancy more than this (m) in front of the predicted front depth or behind "
+                          "the predicted back depth (None: no carving; needs a model with depth maps)"},
+    )
+    silhouette_fill: Optional[float] = field(
+        default=None,
+        metadata={"help": "fill rays through the mask that never reach the level: their surface goes where the "
+                          "occupancy reaches this fraction of the ray's maximum (None: no fill)"},
+    )
+    silhouette_fill_floor: float = field(
+        default=0.0,
+        metadata={"help": "leave a masked ray unfilled when its occupancy never exceeds this (the mask is taken to "
+                          "be wrong there)"},
+    )
+
+    def validate(self) -> None:
+        if not 0.0 < self.level < 1.0:
+            raise InputError(f"level: expected an occupancy level in (0, 1), got {self.level}")
+        if self.depth_margin_m is not None and not 0 <= self.depth_margin_m < float("inf"):
+            raise InputError(f"depth_margin_m: expected a finite margin >= 0 m (or none), got {self.depth_margin_m}")
+        if self.silhouette_fill is not None and not 0 < self.silhouette_fill <= 1:
+            raise InputError(f"silhouette_fill: expected a fraction in (0, 1] of each ray's maximum (or none), "
+                             f"got {self.silhouette_fill}")
+        if not 0 <= self.silhouette_fill_floor < 1:
+            raise InputError(f"silhouette_fill_floor: expected an occupancy in [0, 1), got {self.silhouette_fill_floor}")
+
+    def with_overrides(self, **overrides) -> "InferenceConfig":
+        """A copy with the given fields replaced where the value is not None; for the
+        optional settings, ``inf`` (margin) and 0 (fill) ask for none."""
+        changes = {k: v for k, v in overrides.items() if v is not None}
+        if changes.get("depth_margin_m") == float("inf"):
+            changes["depth_margin_m"] = None
+        if changes.get("silhouette_fill") == 0:
+            changes["silhouette_fill"] = None
+        out = dataclasses.replace(self, **changes)
+        out.validate()
+        return out
 
 
 def _small() -> PifuConfig:
@@ -175,16 +187,12 @@ def _small() -> PifuConfig:
     )
 
 
-def _small_pifu() -> PifuConfig:
-    return dataclasses.replace(_small(), name="small-pifu", depth_maps=False, facing=False)
-
-
-NAMED_CONFIGS = {"paper": PifuConfig, "small": _small, "small-pifu": _small_pifu}
+NAMED_CONFIGS = {"paper": PifuConfig, "small": _small}
 
 
 def named_config(name: str) -> PifuConfig:
-    """``"paper"`` (PIFu's size, about 15.6 M parameters), ``"small"`` (trains on a CPU;
-    with depth maps) or ``"small-pifu"`` (the small one without them, as PIFu)."""
+    """``"paper"`` (PIFu's size, about 15.6 M parameters) or ``"small"`` (trains on a
+    CPU; with depth maps)."""
     if name not in NAMED_CONFIGS:
         raise InputError(f"config: expected one of {sorted(NAMED_CONFIGS)}, got {name!r}")
     cfg = NAMED_CONFIGS[name]()
@@ -220,12 +228,19 @@ def _build(cls: type, data: Any, where: str):
     return cls(**kwargs)
 
 
+def inference_from_dict(data: dict, where: str = "inference") -> InferenceConfig:
+    """An :class:`InferenceConfig` from its JSON dict (unknown or missing keys refused)."""
+    cfg = _build(InferenceConfig, data, where)
+    cfg.validate()
+    return cfg
+
+
 def config_from_dict(data: dict, where: str = "config") -> PifuConfig:
     """The inverse of :func:`config_to_dict`; refuses a config of another format or shape."""
     found = data.get("format") if isinstance(data, dict) else type(data).__name__
-    if found != CONFIG_FORMAT and found not in _UPGRADES:
+    if found != CONFIG_FORMAT:
         raise InputError(f"{where}: expected format {CONFIG_FORMAT!r}, found {found!r}")
-    data = {**_UPGRADES.get(found, {}), **{k: v for k, v in data.items() if k != "format"}}
+    data = {k: v for k, v in data.items() if k != "format"}
     cfg = _build(PifuConfig, data, where)
     cfg.validate()
     return cfg

@@ -18,12 +18,7 @@ that view's normalised coordinates with their labels, balanced half inside, half
 outside. Every random choice comes from ``(seed, epoch, index)``, so a run and its
 resumption see the same data. With ``depth_map_size`` it also yields the view's true
 front and back depth maps at that resolution (:func:`depth_maps`), the targets of
-the model's depth maps (``PifuConfig.depth_maps``). Every item also carries the
-direction the subject faces in that view (``facing``, a unit vector in normalised
-view axes), the target of ``PifuConfig.facing``: synthetic scans face
-:data:`SUBJECT_FACING` in the world (``../shared/DESIGN.md``: a subject faces +Z in
-its rest pose; ``recon synth scans`` turns no scan as a whole, and its walking pose
-turns the pelvis by 4° at most).
+the model's depth maps (``PifuConfig.depth_maps``).
 """
 
 from __future__ import annotations
@@ -38,15 +33,14 @@ import numpy as np
 
 from recon.camera import OrthographicCamera
 from recon.errors import InputError
+from recon.meshquery import MeshQuery
+from recon.single_image_set import SetView, list_views
 
 from .frame import ViewFrame
 from .image import crop_square, subject_box, to_network_input
 
-#: The world direction every synthetic scan faces (DESIGN.md's world frame).
-SUBJECT_FACING = (0.0, 0.0, 1.0)
-
-__all__ = ["SUBJECT_FACING", "SamplingConfig", "AugmentConfig", "occupancy_samples", "hull_samples", "depth_maps", "list_views",
-           "SingleImageDataset", "ViewRecord"]
+__all__ = ["SamplingConfig", "AugmentConfig", "occupancy_samples", "hull_samples", "depth_maps",
+           "SingleImageDataset"]
 
 
 @dataclass
@@ -134,7 +128,6 @@ def occupancy_samples(scan_dir: Path, cfg: SamplingConfig) -> dict[str, np.ndarr
     """Cached labelled samples of one scan: ``surface`` (S, K, 3) float32 per sigma,
     ``surface_inside`` (S, K) bool, ``uniform`` (U, 3), ``uniform_inside`` (U,), in the
     scan's world frame (metres)."""
-    import igl
     import trimesh
 
     path = Path(scan_dir) / "cache" / f"pifu_samples_{cfg.cache_key()}.npz"
@@ -154,7 +147,7 @@ def occupancy_samples(scan_dir: Path, cfg: SamplingConfig) -> dict[str, np.ndarr
     half = 0.65 * extent * np.array([np.sqrt(2), 1.0, np.sqrt(2)])
     uniform = center + rng.uniform(-1, 1, (cfg.cache_points // 4, 3)) * half
     q = np.concatenate([surface.reshape(-1, 3), uniform])
-    inside = igl.fast_winding_number(V, F, q) > 0.5
+    inside = MeshQuery(V, F, name=str(scan_dir)).inside(q)
     out = {
         "surface": surface.astype(np.float32),
         "surface_inside": inside[: surface.shape[0] * surface.shape[1]].reshape(surface.shape[:2]),
@@ -170,8 +163,6 @@ def hull_samples(scan_dir: Path, cfg: SamplingConfig) -> dict[str, np.ndarray]:
     ``points`` (H, 3) float32 world metres, ``inside`` (H,) bool. Per view, the dataset
     keeps those that project inside the silhouette (the visual hull), where a single
     image leaves depth open. A separate cache, so PIFu's samples keep their key."""
-    import igl
-
     path = Path(scan_dir) / "cache" / f"pifu_hull_{cfg.hull_cache_key()}.npz"
     cached = _read_cache(path)
     if cached is not None:
@@ -179,7 +170,7 @@ def hull_samples(scan_dir: Path, cfg: SamplingConfig) -> dict[str, np.ndarray]:
     mesh, V, F, rng = _scan_for_sampling(Path(scan_dir), cfg.sample_seed, stream=1)
     lo, hi = mesh.bounds[0] - cfg.hull_pad_m, mesh.bounds[1] + cfg.hull_pad_m
     pts = rng.uniform(lo, hi, (cfg.cache_points // 2, 3))
-    out = {"points": pts.astype(np.float32), "inside": igl.fast_winding_number(V, F, pts) > 0.5}
+    out = {"points": pts.astype(np.float32), "inside": MeshQuery(V, F, name=str(scan_dir)).inside(pts)}
     _write_cache(path, out)
     return out
 
@@ -193,14 +184,12 @@ def _in_silhouette(points: np.ndarray, silhouette: np.ndarray) -> np.ndarray:
     return ok
 
 
-def depth_maps(scene, frame: ViewFrame, size: int) -> np.ndarray:
+def depth_maps(query: MeshQuery, frame: ViewFrame, size: int) -> np.ndarray:
     """The true front and back depth maps (2, size, size) float32 of a scan seen in
     ``frame``: the normalised z of the first and of the last surface along the ray
     through each pixel centre of a ``size``² grid over the frame's image (so also a
     cropped or mirrored one), NaN where the ray misses the scan inside the view cube.
-    ``scene``: an ``open3d.t.geometry.RaycastingScene`` of the scan in world metres."""
-    import open3d as o3d
-
+    ``query``: the scan (world metres)."""
     c = (np.arange(size) + 0.5) * (2.0 / size) - 1
     yy, xx = np.meshgrid(c, c, indexing="ij")
     grid = np.stack([xx.ravel(), yy.ravel(), np.full(xx.size, -1.0)], 1)
@@ -209,23 +198,13 @@ def depth_maps(scene, frame: ViewFrame, size: int) -> np.ndarray:
     end = frame.camera_to_world(frame.normalized_to_camera(grid))
     forward = frame.R[2] / np.linalg.norm(frame.R[2])  # the camera's z axis in the world
     length = 2.0 * frame.metres_per_unit  # the view cube's depth (m)
-    rays = np.concatenate([np.concatenate([start, np.broadcast_to(forward, start.shape)], 1),
-                           np.concatenate([end, np.broadcast_to(-forward, end.shape)], 1)]).astype(np.float32)
-    t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64).reshape(2, -1)
+    directions = np.concatenate([np.broadcast_to(forward, start.shape), np.broadcast_to(-forward, end.shape)])
+    t = query.cast_rays(np.concatenate([start, end]), directions).t.astype(np.float64).reshape(2, -1)
     hit = t[0] <= length
     out = np.full((2, size * size), np.nan)
     out[0, hit] = -1 + t[0, hit] / frame.metres_per_unit
     out[1, hit] = 1 - t[1, hit] / frame.metres_per_unit
     return out.reshape(2, size, size).astype(np.float32)
-
-
-def _raycasting_scene(mesh):
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
-    return scene
 
 
 def _scan_for_sampling(scan_dir: Path, seed: int, stream: int | None = None):
@@ -255,50 +234,14 @@ def _write_cache(path: Path, arrays: dict[str, np.ndarray]) -> None:
 # ----------------------------------------------------------------------------- views
 
 
-@dataclass
-class ViewRecord:
-    scan_dir: Path
-    view_dir: Path
-    resolution: int
-
-
-def _view_resolution(view_dir: Path, wanted: int) -> int:
-    have = sorted(int(p.stem.split("_")[1]) for p in view_dir.glob("rgb_*.png"))
-    if not have:
-        raise InputError(f"view {view_dir}: no rgb_<R>.png (expected a view written by `recon synth single-image`)")
-    bigger = [r for r in have if r >= wanted]
-    return bigger[0] if bigger else have[-1]
-
-
-def list_views(root: Path, image_size: int, scans: list[str] | None = None) -> list[ViewRecord]:
-    """Every finished view (``view.json`` present) of a single-image set, sorted."""
-    root = Path(root)
-    if not root.is_dir():
-        raise InputError(f"single-image set {root}: no such folder")
-    out = []
-    for scan_dir in sorted(p for p in root.iterdir() if p.is_dir() and (p / "scan.ply").is_file()):
-        if scans is not None and scan_dir.name not in scans:
-            continue
-        for view_dir in sorted((scan_dir / "views").glob("y*")):
-            if (view_dir / "view.json").is_file():
-                out.append(ViewRecord(scan_dir, view_dir, _view_resolution(view_dir, image_size)))
-    if not out:
-        raise InputError(f"single-image set {root}: no finished views (expected <scan>/views/<view>/view.json)")
-    return out
-
-
-def _read_view(rec: ViewRecord) -> tuple[np.ndarray, np.ndarray, OrthographicCamera]:
+def _read_view(view: SetView) -> tuple[np.ndarray, np.ndarray, OrthographicCamera]:
     import cv2
 
-    from recon.camera import camera_from_dict
-
-    r = rec.resolution
-    rgb = cv2.imread(str(rec.view_dir / f"rgb_{r}.png"), cv2.IMREAD_COLOR)
-    mask = cv2.imread(str(rec.view_dir / f"mask_{r}.png"), cv2.IMREAD_GRAYSCALE)
+    rgb = cv2.imread(str(view.image), cv2.IMREAD_COLOR)
+    mask = cv2.imread(str(view.mask), cv2.IMREAD_GRAYSCALE)
     if rgb is None or mask is None:
-        raise InputError(f"view {rec.view_dir}: rgb_{r}.png or mask_{r}.png is missing or unreadable")
-    cam = camera_from_dict(json.loads((rec.view_dir / f"camera_{r}.json").read_text()))
-    return rgb[..., ::-1].copy(), mask > 127, cam
+        raise InputError(f"view {view.view_dir}: {view.image.name} or {view.mask.name} is missing or unreadable")
+    return rgb[..., ::-1].copy(), mask > 127, view.load_camera()
 
 
 def _random_background(rng: np.random.Generator, size: int) -> np.ndarray:
@@ -354,7 +297,7 @@ class SingleImageDataset:
         self.sampling, self.augment = sampling, augment or AugmentConfig.none()
         self.seed, self.epoch = int(seed), 0
         self.depth_map_size = int(depth_map_size)
-        self._scenes: dict[Path, object] = {}
+        self._queries: dict[Path, MeshQuery] = {}
         self._samples: dict[Path, dict] = {}
         self._hull: dict[Path, dict] = {}
         self._images: dict[int, tuple] = {}
@@ -380,13 +323,13 @@ class SingleImageDataset:
             self._hull[scan_dir] = hull_samples(scan_dir, self.sampling)
         return self._hull[scan_dir]
 
-    def scene(self, scan_dir: Path):
-        """The scan's raycasting scene (for :func:`depth_maps`), built once."""
-        if scan_dir not in self._scenes:
+    def query(self, scan_dir: Path) -> MeshQuery:
+        """The scan's mesh queries (for :func:`depth_maps`), built once."""
+        if scan_dir not in self._queries:
             from recon.io import read_mesh
 
-            self._scenes[scan_dir] = _raycasting_scene(read_mesh(scan_dir / "scan.ply"))
-        return self._scenes[scan_dir]
+            self._queries[scan_dir] = MeshQuery.from_trimesh(read_mesh(scan_dir / "scan.ply"), name=str(scan_dir))
+        return self._queries[scan_dir]
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -445,10 +388,9 @@ class SingleImageDataset:
             "labels": torch.from_numpy(labels.astype(np.float32)),
             "metres_per_unit": frame.metres_per_unit,
             "frame": frame,
-            "facing": torch.from_numpy(frame.direction_to_normalized(SUBJECT_FACING).astype(np.float32)),
         }
         if self.depth_map_size:
-            item["depth"] = torch.from_numpy(depth_maps(self.scene(scan_dir), frame, self.depth_map_size))
+            item["depth"] = torch.from_numpy(depth_maps(self.query(scan_dir), frame, self.depth_map_size))
         return item
 
     def _points(self, scan_dir: Path, frame: ViewFrame, silhouette: np.ndarray, rng: np.random.Generator):

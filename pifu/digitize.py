@@ -20,10 +20,8 @@ the subject begins and ends along each pixel's ray. With a depth margin, occupan
 is zero in front of the predicted front depth and behind the predicted back depth,
 each widened by the margin: a single image leaves depth open, and a hedging network
 grows thin sheets far in front of and behind the body (feet, hands), beyond what its
-own depth maps allow. A model with ``depth_quantiles`` carves outside its lowest
-front and highest back quantile, so a depth the image leaves open widens the
-interval where it is open. The margin is calibrated with the level (``recon bench
-level``) and carried by the checkpoint as ``extraction_depth_margin_m``.
+own depth maps allow. The margin is calibrated with the level (``recon calibrate``)
+and carried by the model file's :class:`~pifu.config.InferenceConfig`.
 
 Silhouette fill. The subject covers every pixel of its mask, so every ray through the
 mask must cross the surface. A hedging network leaves some of those rays below the
@@ -33,26 +31,19 @@ a fill fraction ``f``, each such ray's occupancy is scaled so that its surface l
 where the occupancy is at least ``f`` times the ray's maximum, i.e. at the depth the
 network finds most likely. Rays that reach ``level / f`` are left as they are; points
 outside the mask are never changed. The fraction is calibrated with the level and the
-margin and carried by the checkpoint as ``extraction_silhouette_fill``.
+margin.
 
 The fill trusts the mask. A sloppy matte (GrabCut taking in background, a dilated
 mask) has rays beside the body where the network finds little occupancy, and the fill
 would grow surface on all of them. With a floor, a ray whose maximum does not exceed it
 is not filled: the mask is taken to be wrong there. The floor is chosen on exact and
-grown masks together (docs/PIFU.md "Stage 8") and carried as
-``extraction_silhouette_fill_floor``.
-
-Mirror average. The model was trained on left-right mirrored images too, so the
-image's mirror is a second look at the same body; with ``mirror_average`` the field is
-the mean of both answers (occupancy and depth maps). Measured on the held-out views it
-gains nothing in Chamfer for 1.5x the time (docs/PIFU.md "Stage 10"), so it is off
-unless the checkpoint carries ``extraction_mirror_average``.
+grown masks together (``recon calibrate --mask-offset-px``).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -61,10 +52,12 @@ import torch
 from recon.camera import OrthographicCamera
 from recon.errors import InputError
 from recon.field import Bounds, Field, FieldKind
+from recon.image import LoadedImage, load_subject
+from recon.pipeline import MeshResult, MethodField, field_to_mesh, rigid_transform
 
-from .config import PifuConfig
+from .config import InferenceConfig, PifuConfig
 from .frame import ViewFrame
-from .image import LoadedImage, crop_square, load_subject, subject_box, to_network_input
+from .image import crop_square, subject_box, to_network_input
 from .model import PixelAlignedIF
 
 __all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "image_camera", "DEFAULT_SUBJECT_SIZE_M",
@@ -82,73 +75,41 @@ FILL_GRID = 128
 FILL_DEPTHS = 128
 
 
-def _check_depth_margin(depth_margin_m: float | None, model: PixelAlignedIF) -> float | None:
-    """The margin to carve with (None: no carving; ``inf`` means none too)."""
-    if depth_margin_m is None or depth_margin_m == float("inf"):
-        return None
-    if not depth_margin_m >= 0:
-        raise InputError(f"depth_margin_m: expected a margin >= 0 m (or inf for no carving), got {depth_margin_m}")
-    if model.depth_head is None:
-        raise InputError(f"depth_margin_m {depth_margin_m}: this model ({model.cfg.name!r}) predicts no depth maps to "
-                         f"carve with (expected no margin)")
-    return float(depth_margin_m)
-
-
-def _check_fill_floor(floor: float) -> float:
-    if not 0 <= floor < 1:
-        raise InputError(f"silhouette_fill_floor: expected an occupancy in [0, 1) below which a ray is not filled "
-                         f"(0: fill every ray with some occupancy), got {floor}")
-    return float(floor)
-
-
-def _check_silhouette_fill(fill: float | None, mask) -> float | None:
-    """The fill fraction to use (None: no fill; 0 means none too)."""
-    if fill is None or fill == 0:
-        return None
-    if not 0 < fill <= 1:
-        raise InputError(f"silhouette_fill: expected a fraction in (0, 1] of each ray's maximum (or 0 for no fill), "
-                         f"got {fill}")
-    if mask is None:
-        raise InputError(f"silhouette_fill {fill}: the fill needs the subject's mask (expected mask=, an (S, S) array "
-                         f"over the network's crop)")
-    return float(fill)
-
-
 class PifuField(Field):
     """Occupancy from a PIFu model for one encoded image, over the view cube in the
-    image's camera frame (metres). Points outside the cube are outside; with
-    ``depth_margin_m`` (a model with depth maps), so are points more than that margin
-    in front of the predicted front depth or behind the predicted back depth. With
-    ``silhouette_fill`` and ``mask`` (the subject's (S, S) mask over the network's
-    crop), rays through the mask that stay below the level are filled, unless their
-    maximum is at most ``silhouette_fill_floor`` (module doc)."""
+    image's camera frame (metres). Points outside the cube are outside; with a depth
+    margin (a model with depth maps), so are points more than that margin in front of
+    the predicted front depth or behind the predicted back depth. With a silhouette
+    fill and ``mask`` (the subject's (S, S) mask over the network's crop), rays through
+    the mask that stay below the level are filled, unless their maximum is at most the
+    fill floor (module doc)."""
 
-    def __init__(self, model: PixelAlignedIF, maps: list[torch.Tensor], frame: ViewFrame, level: float = 0.5,
-                 depth_margin_m: float | None = None, *, mask: np.ndarray | None = None,
-                 silhouette_fill: float | None = None, silhouette_fill_floor: float = 0.0,
-                 mirror_average: bool = False) -> None:
+    def __init__(self, model: PixelAlignedIF, maps: list[torch.Tensor], frame: ViewFrame,
+                 inference: InferenceConfig | None = None, *, mask: np.ndarray | None = None) -> None:
+        inference = inference or InferenceConfig()
+        inference.validate()
+        if inference.depth_margin_m is not None and model.depth_head is None:
+            raise InputError(f"depth_margin_m {inference.depth_margin_m}: this model ({model.cfg.name!r}) predicts no "
+                             f"depth maps to carve with (expected no margin)")
+        if inference.silhouette_fill is not None and mask is None:
+            raise InputError(f"silhouette_fill {inference.silhouette_fill}: the fill needs the subject's mask "
+                             f"(expected mask=, an (S, S) array over the network's crop)")
+        if maps[0].shape[0] != 1:
+            raise ValueError(f"maps: expected the maps of one encoded image, got a batch of {maps[0].shape[0]}")
         lo, hi = frame.camera_bounds()
-        if not 0.0 < level < 1.0:
-            raise InputError(f"level: expected an occupancy level in (0, 1), got {level}")
-        super().__init__(Bounds(tuple(lo), tuple(hi)), FieldKind.OCCUPANCY, level=level)
-        self.model, self.maps, self.frame = model, maps, frame
-        views = maps[0].shape[0]
-        if views != (2 if mirror_average else 1):
-            raise ValueError(f"maps: expected a batch of {2 if mirror_average else 1} encoded image(s) "
-                             f"(mirror_average={mirror_average}), got {views}")
-        self.mirror_average = mirror_average
-        self.depth_margin_m = _check_depth_margin(depth_margin_m, model)
+        super().__init__(Bounds(tuple(lo), tuple(hi)), FieldKind.OCCUPANCY, level=inference.level)
+        self.model, self.maps, self.frame, self.inference = model, maps, frame, inference
         self.device = maps[0].device
         a, b = frame.normalization()
         self._a = torch.tensor(a, dtype=torch.float32, device=self.device)
         self._b = torch.tensor(b, dtype=torch.float32, device=self.device)
         # normalised z is camera z times a[2] (> 0) plus an offset: the margin in those units
-        self._margin = None if self.depth_margin_m is None else self.depth_margin_m * float(a[2])
-        self.silhouette_fill = _check_silhouette_fill(silhouette_fill, mask)
-        self.silhouette_fill_floor = _check_fill_floor(silhouette_fill_floor)
+        margin = inference.depth_margin_m
+        self._margin = None if margin is None else margin * float(a[2])
         self.fill_stats: dict | None = None
-        self._gain = None if self.silhouette_fill is None else self._fill_gain(mask, self.silhouette_fill,
-                                                                              self.silhouette_fill_floor)
+        self._gain = None
+        if inference.silhouette_fill is not None:
+            self._gain = self._fill_gain(mask, inference.silhouette_fill, inference.silhouette_fill_floor)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         n = points.to(self.device, torch.float32) * self._a + self._b
@@ -163,22 +124,12 @@ class PifuField(Field):
         """Occupancy (N,) at normalised view points (N, 3), carved, before any fill."""
         keep = (n.abs() <= 1).all(1)
         if self._margin is None:
-            occ = self.model.query(self.maps, self._views(n)).float().mean(0)
+            occ = self.model.query(self.maps, n[None]).float()[0]
         else:
             # the last stack's depths, looked up with the features the occupancy comes from
-            occ, front, back = (t.float().mean(0) for t in self.model.query_with_depth(self.maps, self._views(n)))
+            occ, front, back = (t.float()[0] for t in self.model.query_with_depth(self.maps, n[None]))
             keep &= self._uncarved(n[:, 2], front, back)
         return torch.where(keep, occ, torch.zeros_like(occ))
-
-    def _views(self, n: torch.Tensor) -> torch.Tensor:
-        """Normalised points (N, D) as each encoded image sees them (V, N, D): the image
-        itself and, with ``mirror_average``, its left-right mirror, where x is negated (pixel
-        ``i`` of the mirror is pixel ``S - 1 - i`` of the image, exactly)."""
-        if not self.mirror_average:
-            return n[None]
-        m = n.clone()
-        m[:, 0] = -m[:, 0]
-        return torch.stack([n, m])
 
     def _uncarved(self, z: torch.Tensor, front: torch.Tensor, back: torch.Tensor) -> torch.Tensor:
         """Whether normalised depths ``z`` lie inside the carving interval of the given
@@ -212,8 +163,8 @@ class PifuField(Field):
         chunk = (1 << 18) // FILL_DEPTHS  # rays per batch: the extractor's default batch of points
         carve = skip_carved and self._margin is not None
         if carve:  # each ray's carving interval, from the depths the carve itself reads (normalized_occupancy)
-            xy_rays = self._views(torch.stack([gx[iy, ix], gy[iy, ix]], -1).to(self.device))
-            front, back = (t.float().mean(0).cpu() for t in self.model.depth_bounds(self.maps[-1], xy_rays))
+            xy_rays = torch.stack([gx[iy, ix], gy[iy, ix]], -1).to(self.device)[None]
+            front, back = (t.float()[0].cpu() for t in self.model.depth_bounds(self.maps[-1], xy_rays))
         for s in range(0, len(iy), chunk):
             sy, sx = iy[s:s + chunk], ix[s:s + chunk]
             k = len(sy)
@@ -258,7 +209,6 @@ class PreparedImage:
     camera: object | None
     loaded: LoadedImage
     mask: np.ndarray
-
 
 def image_camera(loaded: LoadedImage, subject_size_m: float) -> OrthographicCamera:
     """The image's own orthographic camera (see the module doc)."""
@@ -308,10 +258,13 @@ def _scaled_camera(camera, f: float):
 
 @dataclass
 class Reconstructor:
-    """A loaded PIFu model, ready to digitize images (``load(checkpoint)``)."""
+    """A loaded PIFu model, ready to digitize images (``pifu.load(checkpoint)``).
+    ``inference`` is the model file's :class:`~pifu.config.InferenceConfig`, the
+    default of every call; ``info`` its training and calibration record."""
 
     model: PixelAlignedIF
-    info: dict = field(default_factory=dict)
+    inference: InferenceConfig
+    info: dict
 
     @property
     def config(self) -> PifuConfig:
@@ -321,138 +274,69 @@ class Reconstructor:
     def device(self) -> torch.device:
         return next(self.model.parameters()).device
 
-    @property
-    def level(self) -> float:
-        """The occupancy level meshes are extracted at: the checkpoint's calibrated
-        ``extraction_level`` (docs/PIFU.md) if it has one, else 0.5."""
-        return float(self.info.get("extraction_level", 0.5))
-
-    @property
-    def depth_margin_m(self) -> float | None:
-        """The depth margin (m) meshes are carved with (module docstring): the
-        checkpoint's calibrated ``extraction_depth_margin_m`` if it has one, else None
-        (no carving)."""
-        m = self.info.get("extraction_depth_margin_m")
-        return None if m is None else float(m)
-
-    @property
-    def silhouette_fill(self) -> float | None:
-        """The silhouette fill fraction (module docstring): the checkpoint's calibrated
-        ``extraction_silhouette_fill`` if it has one, else None (no fill)."""
-        f = self.info.get("extraction_silhouette_fill")
-        return None if f is None else float(f)
-
-    @property
-    def silhouette_fill_floor(self) -> float:
-        """The occupancy a masked ray must exceed to be filled (module docstring): the
-        checkpoint's ``extraction_silhouette_fill_floor`` if it has one, else 0."""
-        return float(self.info.get("extraction_silhouette_fill_floor", 0.0))
-
-    @property
-    def mirror_average(self) -> bool:
-        """Whether fields average the image with its left-right mirror (:meth:`field`):
-        the checkpoint's ``extraction_mirror_average`` if it has one, else off."""
-        return bool(self.info.get("extraction_mirror_average", False))
+    def settings(self, **overrides) -> InferenceConfig:
+        """:attr:`inference` with the given overrides (None: keep; ``depth_margin_m=inf``
+        and ``silhouette_fill=0``: none)."""
+        return self.inference.with_overrides(**overrides)
 
     @torch.no_grad()
-    def field(self, prepared: PreparedImage, level: float | None = None,
-              depth_margin_m: float | None = None, silhouette_fill: float | None = None,
-              silhouette_fill_floor: float | None = None, mirror_average: bool | None = None) -> PifuField:
-        """The occupancy field of one prepared image; ``level``, ``depth_margin_m``,
-        ``silhouette_fill`` and ``silhouette_fill_floor`` default to :attr:`level`,
-        :attr:`depth_margin_m` (``inf``: no carving), :attr:`silhouette_fill` (0: no fill)
-        and :attr:`silhouette_fill_floor`. With ``mirror_average`` (default:
-        :attr:`mirror_average`) the image's left-right mirror is encoded too, and the
-        field is the mean of both occupancies, carved by the mean of both depth maps."""
+    def encode(self, prepared: PreparedImage, inference: InferenceConfig | None = None) -> PifuField:
+        """The occupancy field of one prepared image, in its camera frame."""
         img = prepared.image[None].to(self.device)
-        mirror_average = self.mirror_average if mirror_average is None else bool(mirror_average)
-        if mirror_average:
-            img = torch.cat([img, img.flip(-1)])
         if self.device.type == "cpu" and self.config.encoder.channels >= 64:  # as in training (pifu.train)
             img = img.contiguous(memory_format=torch.channels_last)
-        maps = self.model.encode(img)
-        return PifuField(self.model, maps, prepared.frame, self.level if level is None else level,
-                         self.depth_margin_m if depth_margin_m is None else depth_margin_m, mask=prepared.mask,
-                         silhouette_fill=self.silhouette_fill if silhouette_fill is None else silhouette_fill,
-                         silhouette_fill_floor=(self.silhouette_fill_floor if silhouette_fill_floor is None
-                                                else silhouette_fill_floor), mirror_average=mirror_average)
+        return PifuField(self.model, self.model.encode(img), prepared.frame, inference or self.inference,
+                         mask=prepared.mask)
 
-    def digitize(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
-                 extract=None, post=None, colors: bool = True, subject_depth_m: float | None = None,
-                 subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, level: float | None = None,
-                 depth_margin_m: float | None = None, silhouette_fill: float | None = None,
-                 silhouette_fill_floor: float | None = None, segmentation_seed: str = "background",
-                 mirror_average: bool | None = None):
-        """Image file → (mesh in the world frame, record). ``mask``: a mask file, or an
-        (H, W) array of the image's size (default: the image's alpha, else GrabCut seeded
-        by ``segmentation_seed``; see :func:`pifu.image.load_subject`). ``extract``: an
-        :class:`recon.extract.ExtractConfig` (default: adaptive, 256); ``post``: a
-        :class:`recon.post.PostConfig` (default: keep the largest component); ``level``:
-        the occupancy level (default: :attr:`level`); ``depth_margin_m``: the depth
-        carving margin (default: :attr:`depth_margin_m`; ``inf``: no carving);
-        ``silhouette_fill``: the fill fraction (default: :attr:`silhouette_fill`; 0: no
-        fill); ``silhouette_fill_floor``: the occupancy a ray must exceed to be filled
-        (default: :attr:`silhouette_fill_floor`); ``mirror_average``: average the field
-        with that of the image's mirror (default: :attr:`mirror_average`; :meth:`field`). For a
-        model with ``facing`` the record's ``facing`` holds where it believes the
-        subject faces: a unit vector in the image camera's axes and a turntable yaw
-        (``yaw_deg``; 0: facing the camera, ±180: its back to it)."""
-        from recon.extract import ExtractConfig, Extractor
-        from recon.post import PostConfig, postprocess
-
+    def field(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
+              subject_depth_m: float | None = None, subject_size_m: float = DEFAULT_SUBJECT_SIZE_M,
+              **overrides) -> MethodField:
+        """Image file → the field with its world transform and vertex colours, for
+        :func:`recon.pipeline.field_to_mesh`. ``mask``: a mask file, or an (H, W) array of
+        the image's size (default: the image's alpha, else GrabCut; see
+        :func:`recon.image.load_subject`). ``overrides``: :meth:`settings`."""
+        inference = self.settings(**overrides)
         t0 = time.perf_counter()
-        loaded = load_subject(image, mask, segmentation_seed=segmentation_seed)
+        loaded = load_subject(image, mask)
         prepared = prepare_image(loaded, self.config, camera, subject_depth_m=subject_depth_m,
                                  subject_size_m=subject_size_m)
         t_prep = time.perf_counter()
-        fld = self.field(prepared, level, depth_margin_m, silhouette_fill, silhouette_fill_floor, mirror_average)
+        fld = self.encode(prepared, inference)
         t_enc = time.perf_counter()
-        result = Extractor(extract or ExtractConfig(resolution=256)).extract(fld)
-        t_ext = time.perf_counter()
-        mesh = result.mesh
-        mesh.vertices = prepared.frame.camera_to_world(mesh.vertices)
-        mesh, report = postprocess(mesh, post or PostConfig(keep_largest=True))
-        if colors and len(mesh.vertices):
-            mesh.visual.vertex_colors = _image_colours(prepared, mesh.vertices)
-        t_end = time.perf_counter()
+        frame = prepared.frame
         record = {
             "image": str(image),
             "mask_source": loaded.mask_source,
             "segmentation": loaded.segmentation,
-            "notes": loaded.notes + report.notes,
-            "frame": "camera world frame" if camera is not None else "image orthographic camera frame (x right, y down, z away; m)",
-            "view_frame": prepared.frame.to_dict(),
-            "level": fld.level,
-            "depth_margin_m": fld.depth_margin_m,
-            "silhouette_fill": fld.silhouette_fill,
-            "silhouette_fill_floor": fld.silhouette_fill_floor,
+            "view_frame": frame.to_dict(),
+            "inference": {"level": inference.level, "depth_margin_m": inference.depth_margin_m,
+                          "silhouette_fill": inference.silhouette_fill,
+                          "silhouette_fill_floor": inference.silhouette_fill_floor},
             "fill": fld.fill_stats,
-            "mirror_average": fld.mirror_average,
-            "extraction": result.stats.to_dict(),
-            "seconds": {"prepare": t_prep - t0, "encode": t_enc - t_prep, "extract": t_ext - t_enc,
-                        "post": t_end - t_ext, "total": t_end - t0},
-            "vertices": len(mesh.vertices),
-            "faces": len(mesh.faces),
-            "watertight": bool(mesh.is_watertight) if len(mesh.faces) else False,
         }
-        facing = self.facing(fld)
-        if facing is not None:
-            record["facing"] = facing
-        return mesh, record
+        return MethodField(
+            fld,
+            # camera metres -> world: X = R^T (Xc - t)
+            to_world=rigid_transform(frame.R.T, -frame.R.T @ frame.t),
+            colors=lambda vertices: _image_colours(prepared, vertices),
+            frame="camera world frame" if camera is not None
+            else "image orthographic camera frame (x right, y down, z away; m)",
+            record=record, seconds={"prepare": t_prep - t0, "encode": t_enc - t_prep}, notes=list(loaded.notes))
 
-    def facing(self, fld: PifuField) -> dict | None:
-        """Where the model believes the subject of ``fld`` faces (a model with
-        ``facing``; else None): ``camera_axes``, a unit vector in the image camera's
-        axes, and ``yaw_deg``, the turntable yaw that would show it so (0: facing the
-        camera, ±180: its back to it)."""
-        facing = self.model.facings(fld.maps[-1:])
-        if not facing:
-            return None
-        f = facing[0][0].detach().double().cpu().numpy()
-        f = f * np.sign(fld.frame.normalization()[0])  # normalised view axes -> camera axes
-        return {"camera_axes": (f / max(np.linalg.norm(f), 1e-12)).tolist(),
-                "yaw_deg": float(np.degrees(np.arctan2(-f[0], -f[2])))}
+    def digitize(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
+                 extract=None, post=None, colors: bool = True, subject_depth_m: float | None = None,
+                 subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, **overrides) -> MeshResult:
+        """Image file → mesh in the world frame and its record, through the shared
+        pipeline (:func:`recon.pipeline.field_to_mesh`). ``extract``: an
+        :class:`recon.extract.ExtractConfig` (default: adaptive, 256); ``post``: a
+        :class:`recon.post.PostConfig` (default: keep the largest component)."""
+        from recon.extract import ExtractConfig
+        from recon.post import PostConfig
 
+        source = self.field(image, mask, camera, subject_depth_m=subject_depth_m, subject_size_m=subject_size_m,
+                            **overrides)
+        return field_to_mesh(source, extract or ExtractConfig(resolution=256), post or PostConfig(keep_largest=True),
+                             colors=colors)
 
 def _image_colours(prepared: PreparedImage, vertices: np.ndarray) -> np.ndarray:
     """RGBA uint8 per vertex: the input image's colour where the vertex projects (a
@@ -471,5 +355,5 @@ def load(checkpoint: str | Path, device: str | torch.device = "cpu") -> Reconstr
     """A :class:`Reconstructor` from a ``model.safetensors`` file (see :mod:`pifu.checkpoint`)."""
     from .checkpoint import load_model
 
-    model, info = load_model(Path(checkpoint), device)
-    return Reconstructor(model, info)
+    model, inference, info = load_model(Path(checkpoint), device)
+    return Reconstructor(model, inference, info)

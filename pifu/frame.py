@@ -106,13 +106,6 @@ class ViewFrame:
     def world_to_normalized(self, X: np.ndarray) -> np.ndarray:
         return self.camera_to_normalized(self.world_to_camera(X))
 
-    def direction_to_normalized(self, d: np.ndarray) -> np.ndarray:
-        """A world direction (3,) as a unit vector (3,) in normalised view axes (the
-        flip included; the normalisation scales every axis alike)."""
-        a, _ = self.normalization()
-        v = self.R @ np.asarray(d, np.float64) * np.sign(a)
-        return v / np.linalg.norm(v)
-
     def pixels(self, X: np.ndarray) -> np.ndarray:
         """Pixel coordinates (N, 2) of world points in the (possibly mirrored) image."""
         n = self.world_to_normalized(X)

@@ -2,7 +2,7 @@
 
 This module is the one place that knows the anny body model (the open, MakeHuman-based
 parametric human of NAVER LABS, ``pip install anny``). Everything it hands out is in the
-toolkit's conventions (see ``DESIGN.md``):
+toolkit's conventions:
 
 Frames and units
 ----------------
@@ -79,7 +79,7 @@ files (plain tensors, no pickles) under ``$ANNY_CACHE_DIR`` (default ``~/.cache/
 to import torch and anny) and posing ~15-20 ms. This module
 relies on that cache and adds no disk cache of its own (``RECON_CACHE_DIR`` is not
 used). In-process, one built model is kept per build option set (the topology) in a
-module-level cache, shared by every :class:`AnnyBody`; :func:`clear_model_cache` drops it.
+module-level cache, shared by every :class:`AnnyBody`.
 """
 
 from __future__ import annotations
@@ -95,7 +95,9 @@ from typing import Any
 
 import numpy as np
 
+from recon.checks import is_number
 from recon.errors import InputError, ReconError, require
+from recon.meshquery import MeshQuery
 
 logger = logging.getLogger(__name__)
 
@@ -123,7 +125,6 @@ __all__ = [
     "PosedBody",
     "BodyModel",
     "AnnyBody",
-    "clear_model_cache",
 ]
 
 # --------------------------------------------------------------------------------------
@@ -192,11 +193,6 @@ def _interp_extrapolate(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
     return float(np.interp(x, xp, fp))
 
 
-def _is_real(value: Any) -> bool:
-    """A real number (Python or numpy), not a bool."""
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-
-
 def _is_positive_int(value: Any) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1
 
@@ -245,7 +241,7 @@ class Phenotype:
     def __post_init__(self) -> None:
         for name in PHENOTYPE_NAMES:
             value = getattr(self, name)
-            if not _is_real(value):
+            if not is_number(value):
                 raise InputError(
                     f"phenotype parameter '{name}' must be a real number in "
                     f"[{PHENOTYPE_RANGE[0]}, {PHENOTYPE_RANGE[1]}], got {value!r} "
@@ -314,7 +310,7 @@ class Phenotype:
         """
         rng = _as_generator(rng, "Phenotype.random")
         for label, value in (("min_years", min_years), ("max_years", max_years)):
-            if not (_is_real(value) and math.isfinite(value)):
+            if not (is_number(value) and math.isfinite(value)):
                 raise InputError(
                     f"Phenotype.random: {label} must be a finite number, got {value!r}"
                 )
@@ -700,9 +696,9 @@ def walk_pose(phase: float, *, stride: float = 1.0) -> Pose:
     (``spine02``, -+3 deg, with a 2 deg forward lean). ``stride`` in [0, 2] scales the swings
     (0: standing with lowered arms). Half a period later the pose is the mirror image.
     """
-    if not (_is_real(phase) and math.isfinite(phase)):
+    if not (is_number(phase) and math.isfinite(phase)):
         raise InputError(f"walk_pose: phase must be a finite number (radians), got {phase!r}")
-    if not (_is_real(stride) and 0.0 <= stride <= 2.0):
+    if not (is_number(stride) and 0.0 <= stride <= 2.0):
         raise InputError(f"walk_pose: stride must be a number in [0, 2], got {stride!r}")
     s = float(stride)
     p = float(phase)
@@ -772,7 +768,7 @@ def random_pose(
     ``max_tries`` rejections a :class:`~recon.errors.ReconError` is raised.
     """
     rng = _as_generator(rng, "random_pose")
-    if not (_is_real(scale) and 0.0 <= scale <= 1.0):
+    if not (is_number(scale) and 0.0 <= scale <= 1.0):
         raise InputError(f"random_pose: scale must be a number in [0, 1], got {scale!r}")
     if not _is_positive_int(max_tries):
         raise InputError(f"random_pose: max_tries must be a positive integer, got {max_tries!r}")
@@ -833,11 +829,11 @@ def self_intersections(
     ordered pair (A, B), the vertices of A whose skinning weights lie entirely on A's
     bones (every ``stride``-th one), farther than ``margin`` metres from the joints where
     A and B hang from the torso (where parts legitimately meet), are tested against B's
-    triangles with the generalised winding number (``igl.fast_winding_number``, > 0.5:
-    inside; B's open cuts toward its neighbours are tolerated by the winding number).
+    triangles with the generalised winding number (libigl's fast winding number through
+    :class:`recon.meshquery.MeshQuery`, > 0.5: inside; B's open cuts toward its
+    neighbours are tolerated by the winding number).
     Returns ``{(A, B): count}`` for the pairs with a count > 0. Takes ~0.1 s.
     """
-    igl = require("igl", "the self-intersection check")
     V = np.ascontiguousarray(posed.vertices, dtype=np.float64)
     F = np.ascontiguousarray(posed.faces, dtype=np.int64)
     W = posed.skinning_weights
@@ -878,7 +874,7 @@ def self_intersections(
         idx = np.concatenate(queries)
         if len(idx) == 0:
             continue
-        wn = igl.fast_winding_number(V, faces_b, np.ascontiguousarray(V[idx]))
+        wn = MeshQuery(V, faces_b, name=f"body part {part_b}").winding_number(V[idx])
         inside_owner = np.concatenate(owners)[wn > 0.5]
         for a in np.unique(inside_owner):
             result[(_PARTS[a], part_b)] = int((inside_owner == a).sum())
@@ -974,12 +970,6 @@ class BodyModel(abc.ABC):
 
 _MODELS: dict[tuple, Any] = {}
 _MODELS_LOCK = threading.Lock()
-
-
-def clear_model_cache() -> None:
-    """Drop the in-process anny models (anny's on-disk cache is kept)."""
-    with _MODELS_LOCK:
-        _MODELS.clear()
 
 
 def _anny_model(topology: str):

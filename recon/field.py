@@ -32,7 +32,9 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from .errors import FieldError, InputError, require
+from .checks import positive
+from .errors import FieldError, InputError
+from .meshquery import MeshQuery
 
 __all__ = [
     "Bounds",
@@ -229,13 +231,6 @@ def _vec3(name: str, value: Sequence[float]) -> np.ndarray:
     return arr
 
 
-def _positive(name: str, value: float) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise InputError(f"{name}: expected a positive finite number, got {value}")
-    return value
-
-
 def _padded(lo: np.ndarray, hi: np.ndarray, margin: float = 0.1) -> Bounds:
     pad = margin * float((hi - lo).max())
     return Bounds(tuple(lo - pad), tuple(hi + pad))
@@ -246,7 +241,7 @@ class SphereField(Field):
 
     def __init__(self, center=(0.0, 0.0, 0.0), radius: float = 0.5, bounds: Bounds | None = None):
         self.center = _vec3("center", center)
-        self.radius = _positive("radius", radius)
+        self.radius = positive("radius", radius)
         super().__init__(bounds or _padded(self.center - radius, self.center + radius), FieldKind.SIGNED_DISTANCE)
         self._c = torch.tensor(self.center, dtype=torch.float32)
 
@@ -280,8 +275,8 @@ class TorusField(Field):
 
     def __init__(self, center=(0.0, 0.0, 0.0), major: float = 0.35, minor: float = 0.12, bounds: Bounds | None = None):
         self.center = _vec3("center", center)
-        self.major = _positive("major", major)
-        self.minor = _positive("minor", minor)
+        self.major = positive("major", major)
+        self.minor = positive("minor", minor)
         if self.minor >= self.major:
             raise InputError(f"minor: expected minor < major for a ring torus, got minor={minor} major={major}")
         ext = np.array([major + minor, minor, major + minor])
@@ -358,7 +353,7 @@ class SoftOccupancyField(Field):
         if sdf.kind is not FieldKind.SIGNED_DISTANCE:
             raise InputError(f"sdf: expected a signed-distance field, got a {sdf.kind.value} field")
         self.sdf = sdf
-        self.width = _positive("width", width)
+        self.width = positive("width", width)
         super().__init__(sdf.bounds, FieldKind.OCCUPANCY, level=0.5)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
@@ -366,31 +361,15 @@ class SoftOccupancyField(Field):
 
 
 class MeshField(Field):
-    """Signed distance to a triangle mesh: the sign from libigl's fast winding number
-    (inside where the winding number exceeds 0.5, robust to small holes and
-    self-intersections), the distance from open3d's ray-casting scene (exact
-    point-to-triangle distance)."""
+    """Signed distance to a triangle mesh (:meth:`recon.meshquery.MeshQuery.signed_distance`):
+    the sign from libigl's fast winding number (inside where the winding number exceeds
+    0.5, robust to small holes and self-intersections), the distance from open3d's
+    ray-casting scene (exact point-to-triangle distance, float32)."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, bounds: Bounds | None = None, *, name: str = "mesh"):
-        v = np.asarray(vertices, dtype=np.float64)
-        f = np.asarray(faces)
-        if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
-            raise InputError(f"{name}: expected vertices of shape (V, 3) with V > 0, got {v.shape}")
-        if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-            raise InputError(f"{name}: expected triangle faces of shape (F, 3) with F > 0, got {f.shape}")
-        if not np.isfinite(v).all():
-            raise InputError(f"{name}: vertices contain NaN or inf")
-        if f.min() < 0 or f.max() >= len(v):
-            raise InputError(f"{name}: face indices must lie in [0, {len(v) - 1}], found [{f.min()}, {f.max()}]")
-        self.vertices, self.faces = v, f.astype(np.int64)
-        super().__init__(bounds or Bounds.around(v, 0.1), FieldKind.SIGNED_DISTANCE)
-        o3d = require("open3d", "MeshField distances")
-        self._igl = require("igl", "MeshField inside/outside tests")
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(
-            o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(self.faces.astype(np.uint32))
-        )
-        self._o3d = o3d
+        self._query = MeshQuery(vertices, faces, name=name)
+        self.vertices, self.faces = self._query.vertices, self._query.faces
+        super().__init__(bounds or Bounds.around(self.vertices, 0.1), FieldKind.SIGNED_DISTANCE)
 
     @classmethod
     def from_file(cls, path: str | Path, bounds: Bounds | None = None) -> "MeshField":
@@ -401,10 +380,7 @@ class MeshField(Field):
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         q = points.detach().cpu().numpy().astype(np.float32)
-        dist = self._scene.compute_distance(self._o3d.core.Tensor(q)).numpy()
-        wn = self._igl.fast_winding_number(self.vertices, self.faces, q.astype(np.float64))
-        sdf = np.where(wn > 0.5, -dist, dist).astype(np.float32)
-        return torch.from_numpy(sdf).to(points.device)
+        return torch.from_numpy(self._query.signed_distance(q)).to(points.device)
 
 
 BUILTIN_FIELDS = ("sphere", "box", "torus", "capsules")

@@ -63,6 +63,7 @@ __all__ = [
     "check_output_path",
     "current_umask",
     "json_default",
+    "to_json_values",
     "prepare_output_folder",
     "read_mesh",
     "write_json",
@@ -257,6 +258,25 @@ def json_default(value: Any) -> Any:
     if isinstance(value, os.PathLike):
         return os.fspath(value)
     raise TypeError(f"Object of type {type(value).__name__} is not JSON serializable")
+
+
+def to_json_values(value: Any) -> Any:
+    """``value`` as plain JSON values, recursively: numpy scalars and arrays as Python
+    numbers and lists, tuples as lists, paths as strings, keys as strings, and the
+    non-finite floats JSON lacks as None."""
+    if isinstance(value, dict):
+        return {str(k): to_json_values(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_json_values(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_json_values(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
 
 
 def write_json(

@@ -39,7 +39,11 @@ from typing import TYPE_CHECKING, Any, Literal, Optional, get_args
 
 import numpy as np
 
+from recon.checks import check_bool, check_int, check_interval
 from recon.errors import InputError, require
+from recon.io import to_json_values
+from recon.meshquery import MeshQuery, face_components
+from recon.meshquery import edge_keys as _edge_keys
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers only
     import trimesh
@@ -78,51 +82,14 @@ def _flag(name: str) -> str:
     return f"{name} (--{name.replace('_', '-')})"
 
 
-def _is_int(value: Any) -> bool:
-    # bool is an int subclass; `True` as a face count is a mistake, not 1.
-    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
-
-
-def _is_real(value: Any) -> bool:
-    return (_is_int(value) or isinstance(value, (float, np.floating))) and bool(np.isfinite(value))
-
-
-def _check_int(name: str, value: Any, minimum: int, optional: bool = False) -> None:
-    if value is None and optional:
-        return
-    if not _is_int(value) or value < minimum:
-        expected = f"an integer >= {minimum}" + (" or None (off)" if optional else "")
-        raise InputError(f"{_flag(name)} must be {expected}; got {value!r}")
-
-
-def _check_open_interval(name: str, value: Any, lo: float, hi: float, optional: bool = False) -> None:
-    if value is None and optional:
-        return
-    if not _is_real(value) or not lo < value < hi:
-        expected = f"a number in the open interval ({lo:g}, {hi:g})" + (" or None (off)" if optional else "")
-        raise InputError(f"{_flag(name)} must be {expected}; got {value!r}")
-
-
-def _check_range(name: str, value: Any, lo: float, hi: float, lo_open: bool, hi_open: bool) -> None:
-    ok = _is_real(value) and (lo < value if lo_open else lo <= value) and (value < hi if hi_open else value <= hi)
-    if not ok:
-        interval = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
-        raise InputError(f"{_flag(name)} must be a number in {interval}; got {value!r}")
-
-
-def _check_bool(name: str, value: Any) -> None:
-    if not isinstance(value, (bool, np.bool_)):
-        raise InputError(f"{_flag(name)} must be True or False; got {value!r}")
-
-
 def _check_smoothing(
     method: Any, iterations: Any, lam: Any, mu: Any, alpha: Any = 0.1, beta: Any = 0.5
 ) -> None:
     if not isinstance(method, str) or method not in SMOOTHING_METHODS:
         raise InputError(f"{_flag('smooth')} must be one of {', '.join(SMOOTHING_METHODS)}; got {method!r}")
-    _check_int("smooth_iterations", iterations, 1)
-    _check_open_interval("taubin_lambda", lam, 0.0, 1.0)
-    _check_open_interval("taubin_mu", mu, -1.0, 0.0)
+    check_int(_flag("smooth_iterations"), iterations, 1)
+    check_interval(_flag("taubin_lambda"), lam, 0.0, 1.0, lo_open=True, hi_open=True)
+    check_interval(_flag("taubin_mu"), mu, -1.0, 0.0, lo_open=True, hi_open=True)
     # Taubin's condition for a low-pass filter that does not shrink: 0 < lambda < -mu.
     if not -mu > lam:
         raise InputError(
@@ -130,8 +97,8 @@ def _check_smoothing(
             f"(Taubin smoothing needs 0 < lambda < -mu, else it shrinks); got lambda={lam!r}, mu={mu!r}"
         )
     # alpha = 1 or beta = 0 would undo the smoothing entirely.
-    _check_range("hc_alpha", alpha, 0.0, 1.0, lo_open=False, hi_open=True)
-    _check_range("hc_beta", beta, 0.0, 1.0, lo_open=True, hi_open=False)
+    check_interval(_flag("hc_alpha"), alpha, 0.0, 1.0, lo_open=False, hi_open=True)
+    check_interval(_flag("hc_beta"), beta, 0.0, 1.0, lo_open=True, hi_open=False)
 
 
 # --------------------------------------------------------------------------- #
@@ -198,41 +165,21 @@ class PostConfig:
 
     def validate(self) -> "PostConfig":
         """Raise :class:`InputError` naming the first bad field; return ``self``."""
-        _check_bool("remove_duplicates", self.remove_duplicates)
-        _check_int("min_component_faces", self.min_component_faces, 1, optional=True)
-        _check_open_interval(
-            "min_component_area_fraction", self.min_component_area_fraction, 0.0, 1.0, optional=True
-        )
-        _check_bool("keep_largest", self.keep_largest)
-        _check_int("close_holes_max_edges", self.close_holes_max_edges, 3, optional=True)
+        check_bool(_flag("remove_duplicates"), self.remove_duplicates)
+        check_int(_flag("min_component_faces"), self.min_component_faces, 1, optional=True)
+        check_interval(_flag("min_component_area_fraction"), self.min_component_area_fraction, 0.0, 1.0,
+                       lo_open=True, hi_open=True, optional=True)
+        check_bool(_flag("keep_largest"), self.keep_largest)
+        check_int(_flag("close_holes_max_edges"), self.close_holes_max_edges, 3, optional=True)
         _check_smoothing(
             self.smooth, self.smooth_iterations, self.taubin_lambda, self.taubin_mu, self.hc_alpha, self.hc_beta
         )
-        _check_int("decimate_faces", self.decimate_faces, 4, optional=True)
-        _check_bool("reorient", self.reorient)
+        check_int(_flag("decimate_faces"), self.decimate_faces, 4, optional=True)
+        check_bool(_flag("reorient"), self.reorient)
         return self
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
-
-
-def _jsonable(value: Any) -> Any:
-    """numpy scalars/arrays and tuples -> plain Python, recursively."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.bool_):
-        return bool(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.floating):
-        value = float(value)
-    if isinstance(value, float) and not np.isfinite(value):
-        return None  # JSON has no NaN/inf
-    return value
 
 
 @dataclasses.dataclass
@@ -250,7 +197,7 @@ class StepReport:
     notes: list[str] = dataclasses.field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
-        return _jsonable(dataclasses.asdict(self))
+        return to_json_values(dataclasses.asdict(self))
 
     def summary(self) -> str:
         line = (
@@ -305,7 +252,7 @@ class PostReport:
         return next((s for s in self.steps if s.name == name), None)
 
     def to_dict(self) -> dict[str, Any]:
-        return _jsonable(
+        return to_json_values(
             {
                 "seconds": self.seconds,
                 "notes": list(self.notes),
@@ -424,34 +371,10 @@ def _from_meshset(ms, with_colors: bool, like: "trimesh.Trimesh") -> "trimesh.Tr
     return _make_mesh(m.vertex_matrix(), m.face_matrix(), colors, like)
 
 
-def _edge_keys(faces: np.ndarray, n_vertices: int) -> np.ndarray:
-    """Undirected edge key per face corner, ``(3F,)`` int64; row ``3f+k`` is edge k of face f."""
-    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64)
-    e.sort(axis=1)
-    return e[:, 0] * np.int64(max(n_vertices, 1)) + e[:, 1]
-
-
 def _face_components(faces: np.ndarray, n_vertices: int) -> tuple[int, np.ndarray]:
-    """Edge-connected components of the faces: ``(count, labels (F,))``.
-
-    Faces sharing an edge are linked whatever the number of faces on that edge
-    (trimesh's ``face_adjacency`` ignores non-manifold edges, which would cut a body
-    into pieces at any non-manifold edge)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    n_faces = len(faces)
-    if n_faces == 0:
-        return 0, np.zeros(0, dtype=np.int64)
-    keys = _edge_keys(faces, n_vertices)
-    order = np.argsort(keys, kind="stable")
-    same = keys[order[1:]] == keys[order[:-1]]
-    # Chain the faces around each edge: consecutive corners with equal keys.
-    a = order[:-1][same] // 3
-    b = order[1:][same] // 3
-    graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n_faces, n_faces))
-    count, labels = connected_components(graph, directed=False)
-    return int(count), labels.astype(np.int64)
+    """Edge-connected components of the faces: ``(count, labels (F,))``
+    (:func:`recon.meshquery.face_components`: non-manifold edges link their faces too)."""
+    return face_components(faces, n_vertices, by="edge")
 
 
 def _boundary_loops(faces: np.ndarray, n_vertices: int) -> int:
@@ -515,7 +438,7 @@ class _Timer:
             faces_before=self.f0,
             faces_after=len(out.faces),
             seconds=time.perf_counter() - self.t0,
-            details=_jsonable(self.details),
+            details=to_json_values(self.details),
             notes=self.notes,
         )
         return out, report
@@ -625,9 +548,10 @@ def remove_small_components(
     Details: ``components_before/after``, ``components_removed``, ``faces_removed``,
     ``area_removed_fraction``.
     """
-    _check_int("min_component_faces", min_faces, 1, optional=True)
-    _check_open_interval("min_component_area_fraction", min_area_fraction, 0.0, 1.0, optional=True)
-    _check_bool("keep_largest", keep_largest)
+    check_int(_flag("min_component_faces"), min_faces, 1, optional=True)
+    check_interval(_flag("min_component_area_fraction"), min_area_fraction, 0.0, 1.0, lo_open=True,
+                   hi_open=True, optional=True)
+    check_bool(_flag("keep_largest"), keep_largest)
     _check_mesh(mesh, "remove_small_components")
     timer = _Timer("remove_small_components", mesh)
     timer.details.update(min_faces=min_faces, min_area_fraction=min_area_fraction, keep_largest=keep_largest)
@@ -672,7 +596,7 @@ def close_holes(mesh: "trimesh.Trimesh", max_edges: int = 30) -> tuple["trimesh.
     one the step is skipped with a note. Details: ``holes_before/after`` (boundary
     loops), ``holes_closed``, ``faces_added``.
     """
-    _check_int("close_holes_max_edges", max_edges, 3)
+    check_int(_flag("close_holes_max_edges"), max_edges, 3)
     _check_mesh(mesh, "close_holes")
     timer = _Timer("close_holes", mesh)
     timer.details["max_edges"] = max_edges
@@ -817,7 +741,7 @@ def decimate(mesh: "trimesh.Trimesh", target_faces: int) -> tuple["trimesh.Trime
     moved to the quadric optimum. Details: ``target_faces``, ``volume_rel_change``,
     ``watertight_before/after``.
     """
-    _check_int("decimate_faces", target_faces, 4)
+    check_int(_flag("decimate_faces"), target_faces, 4)
     _check_mesh(mesh, "decimate")
     timer = _Timer("decimate", mesh)
     timer.details["target_faces"] = int(target_faces)
@@ -862,26 +786,10 @@ def decimate(mesh: "trimesh.Trimesh", target_faces: int) -> tuple["trimesh.Trime
     return timer.done(out)
 
 
-def _winding_numbers(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Generalised winding numbers of ``points (P, 3)`` w.r.t. ``triangles (T, 3, 3)``.
-
-    ±1 inside a closed coherently oriented surface, 0 outside (Van Oosterom &
-    Strackee solid angles). Chunked over points to bound memory."""
-    out = np.zeros(len(points))
-    chunk = max(1, 2_000_000 // max(len(triangles), 1))
-    for s in range(0, len(points), chunk):
-        d = triangles[None, :, :, :] - points[s : s + chunk, None, None, :]  # (p, T, 3, 3)
-        a, b, c = d[..., 0, :], d[..., 1, :], d[..., 2, :]
-        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
-        det = np.einsum("ptk,ptk->pt", a, np.cross(b, c))
-        den = (
-            la * lb * lc
-            + np.einsum("ptk,ptk->pt", a, b) * lc
-            + np.einsum("ptk,ptk->pt", b, c) * la
-            + np.einsum("ptk,ptk->pt", c, a) * lb
-        )
-        out[s : s + chunk] = np.arctan2(det, den).sum(axis=1) / (2.0 * np.pi)
-    return out
+def _component_query(vertices: np.ndarray, faces: np.ndarray) -> MeshQuery:
+    """The query object of one component, on its own vertices (O(its faces), not O(V))."""
+    used, local = np.unique(faces, return_inverse=True)
+    return MeshQuery(vertices[used], local.reshape(faces.shape), name="component")
 
 
 def _nesting_depth(
@@ -915,7 +823,7 @@ def _nesting_depth(
     if work > _MAX_NESTING_WORK:
         return None
     for d, idx in candidates:
-        w = _winding_numbers(query[idx], tri[labels == d])
+        w = _component_query(vertices, faces[labels == d]).winding_number(query[idx])
         depth[idx[np.abs(w) > 0.5]] += 1
     return depth
 

@@ -1,5 +1,5 @@
-"""Digitizing: input handling (RGB+mask, RGBA, plain RGB via GrabCut, grayscale, 16-bit,
-too large, bad files), frames, and the shipped checkpoint on the shipped example."""
+"""Digitizing: frames, carving, the silhouette fill, the CLI, the bench and calibration,
+and the shipped checkpoint on the shipped example."""
 
 import json
 import warnings
@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from pifu.checkpoint import save_model
+from pifu.config import InferenceConfig
 from pifu.digitize import Reconstructor, prepare_image
-from pifu.image import grabcut_mask, load_subject
+from recon.image import load_subject
 from pifu.model import build_model
 from recon.camera import load_camera
 from recon.errors import InputError
@@ -19,124 +20,20 @@ from recon.errors import InputError
 EXAMPLE = Path(__file__).parents[2] / "examples" / "digitize"
 
 
-def _person_image(h=120, w=90, channels=3, dtype=np.uint8):
-    """A bright capsule-ish figure on a dark, textured background; its true mask."""
-    yy, xx = np.mgrid[0:h, 0:w]
-    mask = ((xx - w / 2) ** 2 / (0.18 * w) ** 2 + (yy - h / 2) ** 2 / (0.4 * h) ** 2) < 1
-    rng = np.random.default_rng(0)
-    img = np.where(mask[..., None], [0.85, 0.6, 0.5], [0.1, 0.2, 0.15]) + rng.normal(0, 0.02, (h, w, 3))
-    img = np.clip(img, 0, 1)
-    full = 255 if dtype == np.uint8 else 65535
-    out = (img * full + 0.5).astype(dtype)
-    if channels == 1:
-        out = out.mean(2).astype(dtype)
-    return out, mask
-
-
-def _write(path, arr):
-    if arr.ndim == 3 and arr.shape[2] >= 3:
-        arr = np.concatenate([arr[..., 2::-1], arr[..., 3:]], 2)  # RGB(A) -> BGR(A)
-    assert cv2.imwrite(str(path), arr)
-    return path
-
-
 @pytest.fixture()
 def tiny_model_file(tmp_path, tiny_config):
     cfg = tiny_config()
-    return save_model(tmp_path / "tiny.safetensors", build_model(cfg), cfg, {"step": 0})
+    return save_model(tmp_path / "tiny.safetensors", build_model(cfg), cfg, info={"step": 0})
 
 
-def test_mask_sources(tmp_path):
-    img, mask = _person_image()
-    _write(tmp_path / "rgb.png", img)
-    _write(tmp_path / "mask.png", mask.astype(np.uint8) * 255)
-    a = load_subject(tmp_path / "rgb.png", tmp_path / "mask.png")
-    assert a.mask_source == "file" and (a.mask == mask).all()
-    rgba = np.concatenate([img, mask[..., None].astype(np.uint8) * 255], 2)
-    b = load_subject(_write(tmp_path / "rgba.png", rgba))
-    assert b.mask_source == "alpha" and (b.mask == mask).all()
-    np.testing.assert_allclose(b.rgb, a.rgb)
-    c = load_subject(tmp_path / "rgb.png")  # no mask: GrabCut
-    assert c.mask_source == "grabcut" and any("GrabCut seeded by the smooth backdrop" in n for n in c.notes)
-    assert c.segmentation["seed"] == "smooth backdrop" and a.segmentation is None
-    c_box = load_subject(tmp_path / "rgb.png", segmentation_seed="box")
-    assert c_box.segmentation == {"seed": "box", "backdrop_explained": None, "threshold": None}
-    assert any("seeded by a centred box" in n for n in c_box.notes)
-    with pytest.raises(InputError, match="segmentation seed: expected one of background, box, got 'magic'"):
-        load_subject(tmp_path / "rgb.png", segmentation_seed="magic")
-    iou = (c.mask & mask).sum() / (c.mask | mask).sum()
-    assert iou > 0.8
-    d = load_subject(tmp_path / "rgb.png", mask.astype(np.float32) * 0.9)  # an array: > 0.5 is the subject
-    assert d.mask_source == "array" and (d.mask == mask).all()
-    with pytest.raises(InputError, match=r"mask array: expected the image's size, shape \(120, 90\)"):
-        load_subject(tmp_path / "rgb.png", mask[:, :45])
-    with pytest.raises(InputError, match="mask array: expected bool or numbers"):
-        load_subject(tmp_path / "rgb.png", np.full(mask.shape, "x"))
-    with pytest.raises(InputError, match="no person found: the mask array is empty"):
-        load_subject(tmp_path / "rgb.png", np.zeros_like(mask))
-
-
-def test_grabcut_gives_one_mask_per_image():
-    """GrabCut starts from a random k-means split; on this noisy figure over a gradient the
-    mask depends on OpenCV's generator, which the fallback reseeds: one image, one mask."""
-    h, w = 120, 90
-    yy, xx = np.mgrid[0:h, 0:w]
-    rng = np.random.default_rng(1)
-    figure = ((xx - w / 2) ** 2 / (0.18 * w) ** 2 + (yy - h / 2) ** 2 / (0.4 * h) ** 2) < 1
-    background = np.stack([0.2 + 0.6 * xx / w, 0.3 + 0.4 * yy / h, 0.8 - 0.5 * xx / w], -1)
-    img = np.where(figure[..., None], rng.uniform(0, 1, (h, w, 3)), background) + rng.normal(0, 0.05, (h, w, 3))
-    img = np.clip(img, 0, 1).astype(np.float32)
-    masks = []
-    for seed in (0, 1, 2, 3):
-        cv2.setRNGSeed(seed)  # whatever ran before
-        masks.append(grabcut_mask(img))
-    assert all((m == masks[0]).all() for m in masks)
-    assert (masks[0] & figure).sum() / (masks[0] | figure).sum() > 0.8
-
-
-def test_grayscale_and_16_bit_images(tmp_path):
-    img16, mask = _person_image(dtype=np.uint16)
-    x = load_subject(_write(tmp_path / "deep.png", img16), _write(tmp_path / "m.png", mask.astype(np.uint8) * 255))
-    img8, _ = _person_image()
-    y = load_subject(_write(tmp_path / "rgb.png", img8), tmp_path / "m.png")
-    np.testing.assert_allclose(x.rgb, y.rgb, atol=1 / 255)  # 16-bit scaled to [0, 1] like 8-bit
-    g = load_subject(_write(tmp_path / "grey.png", _person_image(channels=1)[0]), tmp_path / "m.png")
-    assert g.rgb.shape == (120, 90, 3) and np.allclose(g.rgb[..., 0], g.rgb[..., 2])
-
-
-def test_bad_images_and_masks_are_named(tmp_path):
-    img, mask = _person_image()
-    _write(tmp_path / "rgb.png", img)
-    (tmp_path / "broken.png").write_bytes(b"\x89PNG not really")
-    with pytest.raises(InputError, match=r"broken.png: not a readable image"):
-        load_subject(tmp_path / "broken.png")
-    with pytest.raises(InputError, match="no such file"):
-        load_subject(tmp_path / "missing.png")
-    _write(tmp_path / "small_mask.png", np.full((60, 45), 255, np.uint8))
-    with pytest.raises(InputError, match=r"expected the image's size 90x120, got 45x60"):
-        load_subject(tmp_path / "rgb.png", tmp_path / "small_mask.png")
-    _write(tmp_path / "empty_mask.png", np.zeros((120, 90), np.uint8))
-    with pytest.raises(InputError, match="no person found"):
-        load_subject(tmp_path / "rgb.png", tmp_path / "empty_mask.png")
-
-
-def test_too_large_image_is_downscaled_with_a_note(tmp_path):
-    img, mask = _person_image(h=400, w=300)
-    _write(tmp_path / "big.png", img)
-    _write(tmp_path / "big_mask.png", mask.astype(np.uint8) * 255)
-    with pytest.warns(UserWarning, match="downscaled"):
-        s = load_subject(tmp_path / "big.png", tmp_path / "big_mask.png", max_side=200)
-    assert s.rgb.shape[:2] == (200, 150) and s.mask.shape == (200, 150) and s.original_size == (300, 400)
-
-
-def test_frames_with_and_without_camera(tmp_path, tiny_model_file):
+def test_frames_with_and_without_camera(tmp_path, tiny_model_file, person_image, write_image):
     """Without a camera the mesh is in the image's orthographic frame at the documented
     scale; with a (downscaled-image) camera it lands in that camera's world frame."""
     from pifu import load
 
     rec = load(tiny_model_file)
-    img, mask = _person_image()
-    s = load_subject(_write(tmp_path / "rgb.png", img), _write(tmp_path / "m.png", mask.astype(np.uint8) * 255))
+    img, mask = person_image()
+    s = load_subject(write_image(tmp_path / "rgb.png", img), write_image(tmp_path / "m.png", mask.astype(np.uint8) * 255))
     p = prepare_image(s, rec.config, subject_size_m=1.7)
     lo, hi = p.frame.camera_bounds()
     ys = np.nonzero(mask)[0]
@@ -145,15 +42,14 @@ def test_frames_with_and_without_camera(tmp_path, tiny_model_file):
     # the cube spans margin x the subject, centred on the mask box, about the plane z = 0
     assert hi[1] - lo[1] == pytest.approx(rec.config.margin * 1.7)
     assert (lo[2] + hi[2]) / 2 == pytest.approx(0.0)
-    assert rec.field(p).bounds.lo == pytest.approx(tuple(lo))
+    assert rec.encode(p).bounds.lo == pytest.approx(tuple(lo))
 
 
-@pytest.mark.parametrize("quantiles", [(), (0.1, 0.5, 0.9)])
-def test_depth_carving_zeroes_occupancy_outside_the_predicted_interval(tmp_path, tiny_config, quantiles):
+def test_depth_carving_zeroes_occupancy_outside_the_predicted_interval(tmp_path, tiny_config, person_image,
+                                                                     write_image):
     """With a depth margin, the field is the uncarved field between the predicted front
-    depth minus the margin and the back depth plus it, and zero outside (with depth
-    quantiles: the lowest front and the highest back map); a model without depth maps
-    refuses a margin, and inf means no carving."""
+    depth minus the margin and the back depth plus it, and zero outside; a model without
+    depth maps refuses a margin, and inf means no carving."""
     import dataclasses
 
     import torch
@@ -161,20 +57,18 @@ def test_depth_carving_zeroes_occupancy_outside_the_predicted_interval(tmp_path,
     from pifu import load
     from pifu.digitize import PifuField
 
-    cfg = dataclasses.replace(tiny_config(), depth_maps=True, depth_quantiles=quantiles)
-    rec = load(save_model(tmp_path / "d.safetensors", build_model(cfg), cfg, {"step": 0}))
-    img, mask = _person_image()
-    s = load_subject(_write(tmp_path / "rgb.png", img), _write(tmp_path / "m.png", mask.astype(np.uint8) * 255))
+    cfg = dataclasses.replace(tiny_config(), depth_maps=True)
+    rec = load(save_model(tmp_path / "d.safetensors", build_model(cfg), cfg, info={"step": 0}))
+    img, mask = person_image()
+    s = load_subject(write_image(tmp_path / "rgb.png", img), write_image(tmp_path / "m.png", mask.astype(np.uint8) * 255))
     p = prepare_image(s, rec.config, subject_size_m=1.7)
-    maps = rec.field(p).maps
+    maps = rec.encode(p).maps
     c = cfg.encoder.channels
     # known front and back depths (normalised): the interval -0.2 to 0.3
-    fronts, backs = ((-0.2,), (0.3,)) if not quantiles else ((-0.1, -0.2, -0.15), (0.2, 0.3, 0.25))
-    for j, (f, b) in enumerate(zip(fronts, backs)):
-        maps[-1][:, c + j], maps[-1][:, c + len(fronts) + j] = f, b
-    plain = PifuField(rec.model, maps, p.frame, 0.5)
+    maps[-1][:, c], maps[-1][:, c + 1] = -0.2, 0.3
+    plain = PifuField(rec.model, maps, p.frame, InferenceConfig(0.5))
     margin_m = 0.1
-    carved = PifuField(rec.model, maps, p.frame, 0.5, depth_margin_m=margin_m)
+    carved = PifuField(rec.model, maps, p.frame, InferenceConfig(0.5, depth_margin_m=margin_m))
     a, b = p.frame.normalization()
     # a ray through the image centre, every depth of the cube, in camera metres
     zn = torch.linspace(-0.99, 0.99, 199)
@@ -187,72 +81,16 @@ def test_depth_carving_zeroes_occupancy_outside_the_predicted_interval(tmp_path,
     assert inside.any() and outside.any()
     torch.testing.assert_close(cut[inside], full[inside])
     assert (cut[outside] == 0).all() and (full[outside] > 0).all()
-    assert carved.depth_margin_m == margin_m and plain.depth_margin_m is None
-    assert PifuField(rec.model, maps, p.frame, 0.5, depth_margin_m=float("inf")).depth_margin_m is None
+    assert carved.inference.depth_margin_m == margin_m and plain.inference.depth_margin_m is None
+    assert rec.settings(depth_margin_m=float("inf")).depth_margin_m is None
     with pytest.raises(InputError, match="depth_margin_m"):
-        PifuField(rec.model, maps, p.frame, 0.5, depth_margin_m=-0.1)
-    flat = load(save_model(tmp_path / "f.safetensors", build_model(tiny_config()), tiny_config(), {"step": 0}))
+        PifuField(rec.model, maps, p.frame, InferenceConfig(0.5, depth_margin_m=-0.1))
+    flat = load(save_model(tmp_path / "f.safetensors", build_model(tiny_config()), tiny_config()))
     with pytest.raises(InputError, match="no depth maps"):
-        flat.field(prepare_image(s, flat.config, subject_size_m=1.7), depth_margin_m=0.1)
+        flat.encode(prepare_image(s, flat.config, subject_size_m=1.7), flat.settings(depth_margin_m=0.1))
 
 
-def test_mirror_average_is_the_mean_of_the_image_and_its_mirror(tmp_path, tiny_config):
-    """With ``mirror_average`` the field at a point is the mean of the image's occupancy
-    there and the mirror image's at the mirrored point, carved by the mean of both depth
-    maps; so digitizing the mirror image gives the mirrored field exactly (pixel i of
-    the mirror is pixel S - 1 - i). Maps of the wrong batch are refused."""
-    import dataclasses
-
-    import torch
-
-    from pifu import load
-    from pifu.digitize import PifuField
-
-    cfg = dataclasses.replace(tiny_config(), depth_maps=True)
-    torch.manual_seed(3)
-    model = build_model(cfg)
-    with torch.no_grad():  # a depth head that says something (it starts constant)
-        model.depth_head.out.weight.normal_(0, 0.05)
-    rec = load(save_model(tmp_path / "d.safetensors", model, cfg, {"step": 0}))
-    img, mask = _person_image()
-    img = img.copy()
-    img[:, : img.shape[1] // 2] //= 2  # not left-right symmetric
-    s = load_subject(_write(tmp_path / "rgb.png", img), _write(tmp_path / "m.png", mask.astype(np.uint8) * 255))
-    p = prepare_image(s, rec.config, subject_size_m=1.7)
-    q = dataclasses.replace(p, image=p.image.flip(-1), mask=p.mask[:, ::-1].copy())
-    g = torch.Generator().manual_seed(0)
-    n = torch.rand(4000, 3, generator=g) * 1.9 - 0.95
-    flip = torch.tensor([-1.0, 1.0, 1.0])
-    one, mirror_one = rec.field(p, depth_margin_m=float("inf")), rec.field(q, depth_margin_m=float("inf"))
-    both = rec.field(p, depth_margin_m=float("inf"), mirror_average=True)
-    assert both.mirror_average and not one.mirror_average
-    ref = 0.5 * (one.normalized_occupancy(n) + mirror_one.normalized_occupancy(n * flip))
-    torch.testing.assert_close(both.normalized_occupancy(n), ref)
-    assert (one.normalized_occupancy(n) - ref).abs().max() > 1e-3  # the mirror says something else
-    # carved by the mean depths: the mirror image's field is the mirrored field
-    margin = 0.02
-    carved = rec.field(p, depth_margin_m=margin, mirror_average=True)
-    carved_q = rec.field(q, depth_margin_m=margin, mirror_average=True)
-    torch.testing.assert_close(carved.normalized_occupancy(n), carved_q.normalized_occupancy(n * flip))
-    c = cfg.encoder.channels
-    front = 0.5 * (one.maps[-1][0, c] + mirror_one.maps[-1][0, c].flip(-1))
-    back = 0.5 * (one.maps[-1][0, c + 1] + mirror_one.maps[-1][0, c + 1].flip(-1))
-    xy = n[None, :, :2]
-    fb = torch.nn.functional.grid_sample(torch.stack([front, back])[None], xy[:, :, None], align_corners=False)[0, :, :, 0]
-    m_n = margin * float(p.frame.normalization()[0][2])
-    keep = (n[:, 2] >= fb[0] - m_n) & (n[:, 2] <= fb[1] + m_n)
-    assert keep.any() and (~keep).any()
-    torch.testing.assert_close(carved.normalized_occupancy(n), torch.where(keep, ref, torch.zeros_like(ref)))
-    # the fill reads the same mean: filled with the mirror, the mirror image's field is mirrored too
-    filled = rec.field(p, depth_margin_m=margin, silhouette_fill=0.9, mirror_average=True)
-    filled_q = rec.field(q, depth_margin_m=margin, silhouette_fill=0.9, mirror_average=True)
-    assert filled.fill_stats["filled_rays"] > 0
-    assert filled.fill_stats["filled_rays"] == filled_q.fill_stats["filled_rays"]
-    with pytest.raises(ValueError, match="mirror_average"):
-        PifuField(rec.model, one.maps, p.frame, 0.5, mirror_average=True)
-
-
-def test_silhouette_fill_lifts_every_masked_ray_to_the_level(tmp_path, tiny_model_file):
+def test_silhouette_fill_lifts_every_masked_ray_to_the_level(tmp_path, tiny_model_file, person_image, write_image):
     """With a fill fraction f, every ray through the mask whose maximum stays below
     level / f is scaled so that its maximum reaches the level (its profile keeps its
     shape); rays that reach level / f and points outside the mask keep their values."""
@@ -262,10 +100,10 @@ def test_silhouette_fill_lifts_every_masked_ray_to_the_level(tmp_path, tiny_mode
     from pifu.digitize import FILL_GRID, PifuField
 
     rec = load(tiny_model_file)
-    img, mask = _person_image()
-    s = load_subject(_write(tmp_path / "rgb.png", img), _write(tmp_path / "m.png", mask.astype(np.uint8) * 255))
+    img, mask = person_image()
+    s = load_subject(write_image(tmp_path / "rgb.png", img), write_image(tmp_path / "m.png", mask.astype(np.uint8) * 255))
     p = prepare_image(s, rec.config, subject_size_m=1.7)
-    maps = rec.field(p).maps
+    maps = rec.encode(p).maps
     a, b = (torch.from_numpy(v) for v in p.frame.normalization())
     xy, zs = PifuField.fill_grid()
 
@@ -284,11 +122,11 @@ def test_silhouette_fill_lifts_every_masked_ray_to_the_level(tmp_path, tiny_mode
     rows, cols = np.nonzero(binary_erosion(p.mask)[np.ix_(px, px)])
     inside = torch.from_numpy(np.stack([rows, cols], 1)[::7])
     assert len(inside) > 20 and len(xy) == FILL_GRID
-    plain = PifuField(rec.model, maps, p.frame, 0.5)
+    plain = PifuField(rec.model, maps, p.frame, InferenceConfig(0.5))
     ray_max = rays(plain, inside).max(1).values
     fill = 0.9
     level = float(ray_max.median()) * fill  # half the rays below level / fill, half above
-    filled = PifuField(rec.model, maps, p.frame, level, mask=p.mask, silhouette_fill=fill)
+    filled = PifuField(rec.model, maps, p.frame, InferenceConfig(level, silhouette_fill=fill), mask=p.mask)
     before, after = rays(plain, inside), rays(filled, inside)
     low = ray_max < level / fill
     assert 0 < low.sum() < len(low)
@@ -302,8 +140,8 @@ def test_silhouette_fill_lifts_every_masked_ray_to_the_level(tmp_path, tiny_mode
     # a floor: the low rays whose maximum does not exceed it are left as they are (the
     # mask is taken to be wrong there); the others are lifted as before
     floor = float(ray_max[low].median())
-    floored = PifuField(rec.model, maps, p.frame, level, mask=p.mask, silhouette_fill=fill,
-                        silhouette_fill_floor=floor)
+    floored = PifuField(rec.model, maps, p.frame,
+                        InferenceConfig(level, silhouette_fill=fill, silhouette_fill_floor=floor), mask=p.mask)
     kept = low & (ray_max <= floor)
     assert 0 < kept.sum() < low.sum()
     after_floor = rays(floored, inside)
@@ -313,28 +151,29 @@ def test_silhouette_fill_lifts_every_masked_ray_to_the_level(tmp_path, tiny_mode
     assert floored.fill_stats["below_floor_rays"] > 0
     assert floored.fill_stats["filled_rays"] + floored.fill_stats["below_floor_rays"] == filled.fill_stats["filled_rays"]
     with pytest.raises(InputError, match="silhouette_fill_floor"):
-        PifuField(rec.model, maps, p.frame, level, mask=p.mask, silhouette_fill=fill, silhouette_fill_floor=1.0)
-    assert PifuField(rec.model, maps, p.frame, level, mask=p.mask, silhouette_fill=0).silhouette_fill is None
+        PifuField(rec.model, maps, p.frame, InferenceConfig(level, silhouette_fill=fill, silhouette_fill_floor=1.0),
+                  mask=p.mask)
+    assert rec.settings(silhouette_fill=0).silhouette_fill is None
     with pytest.raises(InputError, match="silhouette_fill"):
-        PifuField(rec.model, maps, p.frame, level, mask=p.mask, silhouette_fill=1.5)
+        PifuField(rec.model, maps, p.frame, InferenceConfig(level, silhouette_fill=1.5), mask=p.mask)
     # with carving, the fill queries only the samples inside the carving interval: the
     # same gain as querying every sample (the reference)
     import dataclasses
 
-    cfg = dataclasses.replace(rec.config, depth_maps=True, depth_quantiles=(0.25, 0.75))
-    deep = load(save_model(tmp_path / "d.safetensors", build_model(cfg), cfg, {"step": 0}))
-    dmaps = deep.field(prepare_image(s, deep.config, subject_size_m=1.7)).maps
+    cfg = dataclasses.replace(rec.config, depth_maps=True)
+    deep = load(save_model(tmp_path / "d.safetensors", build_model(cfg), cfg))
+    dmaps = deep.encode(prepare_image(s, deep.config, subject_size_m=1.7)).maps
     c = cfg.encoder.channels
-    # a slab of the cube, -0.2 to 0.1 (the outer of two quantile maps a side): most samples are carved
-    dmaps[-1][:, c], dmaps[-1][:, c + 1], dmaps[-1][:, c + 2], dmaps[-1][:, c + 3] = -0.2, -0.1, 0.0, 0.1
-    carved = PifuField(deep.model, dmaps, p.frame, 0.9, 0.05, mask=p.mask, silhouette_fill=fill)
+    # a slab of the cube, -0.2 to 0.1: most samples are carved
+    dmaps[-1][:, c], dmaps[-1][:, c + 1] = -0.2, 0.1
+    carved = PifuField(deep.model, dmaps, p.frame, InferenceConfig(0.9, 0.05, fill), mask=p.mask)
     assert carved.fill_stats["filled_rays"] > 0
     torch.testing.assert_close(carved._gain, carved._fill_gain(p.mask, fill, skip_carved=False))
     inside_rays, ray_max_carved = carved.ray_maxima(p.mask)
     torch.testing.assert_close(ray_max_carved, carved.ray_maxima(p.mask, skip_carved=False)[1])
     assert (ray_max_carved[~inside_rays] == 0).all()
     with pytest.raises(InputError, match="mask"):
-        PifuField(rec.model, maps, p.frame, level, silhouette_fill=0.9)
+        PifuField(rec.model, maps, p.frame, InferenceConfig(level, silhouette_fill=0.9))
 
 
 def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
@@ -352,13 +191,14 @@ def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
     assert mesh.is_watertight and mesh.volume > 0
     record = json.loads((tmp_path / "s.json").read_text())
     assert record["mask_source"] == "file"
-    # the checkpoint's calibrated settings reach the field, and a fill says what it did
-    from pifu import load_reconstructor
+    # the model file's calibrated settings reach the field, and a fill says what it did
+    from dataclasses import asdict
 
-    shipped = load_reconstructor()
-    assert (record["level"], record["depth_margin_m"], record["silhouette_fill"], record["silhouette_fill_floor"]) == (
-        shipped.level, shipped.depth_margin_m, shipped.silhouette_fill, shipped.silhouette_fill_floor)
-    if shipped.silhouette_fill is not None:
+    from pifu import load
+
+    shipped = load()
+    assert record["inference"] == asdict(shipped.inference) and record["method"] == "pifu"
+    if shipped.inference.silhouette_fill is not None:
         assert 0 < record["fill"]["filled_rays"] < record["fill"]["mask_rays"]
     m = evaluate_meshes(mesh, read_mesh(EXAMPLE / "scan.ply"), EvalConfig(normal=False, iou=False, samples=20_000))
     assert m.chamfer_cm < CHAMFER_BOUND_CM, m.chamfer_cm
@@ -374,12 +214,12 @@ def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
 CHAMFER_BOUND_CM = 4.0
 
 
-def test_cli_rejects_bad_input_with_a_message(tmp_path, tiny_model_file, capsys):
+def test_cli_rejects_bad_input_with_a_message(tmp_path, tiny_model_file, capsys, person_image, write_image):
     from recon.cli import main
 
-    img, mask = _person_image()
-    _write(tmp_path / "rgb.png", img)
-    _write(tmp_path / "empty.png", np.zeros(mask.shape, np.uint8))
+    img, mask = person_image()
+    write_image(tmp_path / "rgb.png", img)
+    write_image(tmp_path / "empty.png", np.zeros(mask.shape, np.uint8))
     ck = ["--checkpoint", str(tiny_model_file)]
     assert main(["digitize", str(tmp_path / "nope.png"), "-o", str(tmp_path / "a.ply"), *ck]) == 2
     assert "no such file" in capsys.readouterr().err
@@ -415,10 +255,11 @@ def test_cli_digitizes_a_folder(tmp_path):
     assert a.is_watertight and len(a.faces) == len(b.faces)  # same pixels, same mesh
     # no camera: the image's own frame, the subject 1.7 m on its larger side (y down)
     assert a.bounds[1, 1] - a.bounds[0, 1] == pytest.approx(1.7, abs=0.1)
-    # the mirror average reaches the digitizer and its record
+    # an override reaches the digitizer and its record
     assert main(["digitize", str(EXAMPLE / "rgb.png"), "--mask", str(EXAMPLE / "mask.png"), "-o", str(tmp_path / "m.ply"),
-                 "--resolution", "32", "--mirror-average", "--stats", str(tmp_path / "m.json")]) == 0
-    assert json.loads((tmp_path / "m.json").read_text())["mirror_average"] is True
+                 "--resolution", "32", "--level", "0.55", "--stats", str(tmp_path / "m.json")]) == 0
+    assert json.loads((tmp_path / "m.json").read_text())["inference"]["level"] == 0.55
+    assert main(["digitize", str(EXAMPLE / "rgb.png"), "-o", str(tmp_path / "x.ply"), "--method", "nerf"]) == 2
 
 
 def test_bench_digitize_end_to_end(tiny_set, tmp_path):
@@ -449,7 +290,7 @@ def test_bench_masks_grow_shrink_and_segment(tiny_set):
     (a single pixel becomes a disk, a disk loses its rim), and the GrabCut and offset
     masks report their IoU with the GT mask."""
     from eval.bench_digitize import bench_mask, heldout_images, offset_mask
-    from pifu.image import read_mask
+    from recon.image import read_mask
 
     dot = np.zeros((21, 21), bool)
     dot[10, 10] = True
@@ -465,115 +306,61 @@ def test_bench_masks_grow_shrink_and_segment(tiny_set):
     assert (fat >= gt).all() and iou == pytest.approx(gt.sum() / fat.sum())
     thin, iou = bench_mask(it, "gt", -2)
     assert (thin <= gt).all() and iou == pytest.approx(thin.sum() / gt.sum()) and iou < 1
-    for source in ("grabcut", "grabcut-box"):
-        cut, iou = bench_mask(it, source, 0)
-        assert iou == pytest.approx((cut & gt).sum() / (cut | gt).sum())
-    with pytest.raises(InputError, match="mask_source: expected gt, grabcut, grabcut-box"):
+    cut, iou = bench_mask(it, "grabcut", 0)
+    assert iou == pytest.approx((cut & gt).sum() / (cut | gt).sum())
+    with pytest.raises(InputError, match="mask_source: expected gt, grabcut"):
         bench_mask(it, "magic", 0)
 
 
-def test_record_reports_the_predicted_facing(tiny_set, tiny_config, tmp_path):
-    """A model with facing: the record's facing is the facing head's output in the
-    camera's axes and as a turntable yaw, and the bench's facing error is its angle to
-    the subject's true facing (here the head is set to output exactly the truth)."""
-    import dataclasses
+def test_calibration_writes_a_model_that_digitize_follows(tiny_set, tmp_path):
+    from dataclasses import asdict
 
-    import torch
-
-    from eval.bench_digitize import _facing_error_deg, heldout_images
-    from pifu import load
-    from pifu.data import SUBJECT_FACING
-    cfg = dataclasses.replace(tiny_config(), facing=True)
-    model = build_model(cfg)
-    it = [v for v in heldout_images(tiny_set, 128, 1, 4) if not v["view"].startswith("y000")][0]
-    cam = load_camera(it["camera"])
-    true = np.asarray(cam.R) @ np.asarray(SUBJECT_FACING)
-    with torch.no_grad():  # output weights at zero: the head says its bias
-        model.facing_head.out.weight.zero_()
-        model.facing_head.out.bias.copy_(torch.tensor(true * 2.0, dtype=torch.float32))
-    rec = load(save_model(tmp_path / "facing.safetensors", model, cfg, {"step": 0}))
-    prepared = prepare_image(load_subject(it["image"], it["mask"]), cfg, cam)
-    record = {"facing": rec.facing(rec.field(prepared))}
-    np.testing.assert_allclose(record["facing"]["camera_axes"], true, atol=1e-6)
-    yaw = json.loads((Path(it["image"]).parent / "view.json").read_text())["yaw_deg"]
-    assert (record["facing"]["yaw_deg"] - yaw + 180) % 360 - 180 == pytest.approx(0, abs=1e-4)
-    assert _facing_error_deg(record, cam) == pytest.approx(0, abs=1e-3)
-    with torch.no_grad():
-        model.facing_head.out.bias.copy_(torch.tensor(-true, dtype=torch.float32))
-    rec = load(save_model(tmp_path / "away.safetensors", model, cfg, {"step": 0}))
-    record = {"facing": rec.facing(rec.field(prepared))}
-    assert _facing_error_deg(record, cam) == pytest.approx(180, abs=1e-3)
-    plain = load(save_model(tmp_path / "plain.safetensors", build_model(tiny_config()), tiny_config(), {"step": 0}))
-    assert plain.facing(plain.field(prepared)) is None
-    assert _facing_error_deg({}, cam) is None  # a model without facing
-
-
-def test_level_calibration_writes_a_model_that_digitize_follows(tiny_set, tmp_path):
-    from eval.calibrate_level import LevelConfig, run_calibrate_level
+    from eval.calibrate import CalibrateConfig, run_calibrate
     from pifu import load
 
-    cfg = LevelConfig(views=tiny_set, scans=("stick_000",), levels=(0.5, 0.8), depth_margins_m=(float("inf"), 0.01),
-                      silhouette_fills=(0.0, 0.5), silhouette_fill_floors=(0.05,), view_step=2, image_resolution=128,
-                      resolution=32, output=tmp_path / "level.json", output_model=tmp_path / "calibrated.safetensors")
-    assert run_calibrate_level(cfg) == 0
+    cfg = CalibrateConfig(views=tiny_set, scans=("stick_000",), levels=(0.5, 0.8),
+                          depth_margins_m=(float("inf"), 0.01), silhouette_fills=(0.0, 0.5),
+                          silhouette_fill_floors=(0.05,), view_step=2, image_resolution=128, resolution=32,
+                          output=tmp_path / "level.json", output_model=tmp_path / "calibrated.safetensors")
+    assert run_calibrate(cfg) == 0
     record = json.loads((tmp_path / "level.json").read_text())
     assert [(r["level"], r["depth_margin_m"], r["silhouette_fill"]) for r in record["rows"]] == [
         (lv, m, f) for f in (None, 0.5) for m in (None, 0.01) for lv in (0.5, 0.8)]
-    assert [r["silhouette_fill_floor"] for r in record["rows"]] == [None] * 4 + [0.05] * 4
+    assert [r["silhouette_fill_floor"] for r in record["rows"]] == [0.0] * 4 + [0.05] * 4
     best = min(record["rows"], key=lambda r: r["chamfer_cm_mean"])
-    assert (record["best_level"], record["best_depth_margin_m"], record["best_silhouette_fill"]) == (
-        best["level"], best["depth_margin_m"], best["silhouette_fill"])
+    assert record["best"] == {k: best[k] for k in ("level", "depth_margin_m", "silhouette_fill",
+                                                   "silhouette_fill_floor")}
     assert len(record["rows"][0]["chamfer_cm"]) == 2
     # a 1 cm margin carves the shipped model's surfaces: the Chamfer differs from uncarved;
     # filling at half of each ray's maximum adds surface where level 0.8 leaves the mask open
     assert record["rows"][2]["chamfer_cm"] != record["rows"][0]["chamfer_cm"]
     assert record["rows"][5]["chamfer_cm"] != record["rows"][1]["chamfer_cm"]
     rec = load(tmp_path / "calibrated.safetensors")
-    assert (rec.level, rec.depth_margin_m, rec.silhouette_fill) == (best["level"], best["depth_margin_m"],
-                                                                   best["silhouette_fill"])
-    assert rec.silhouette_fill_floor == (0.0 if best["silhouette_fill"] is None else 0.05)
+    assert asdict(rec.inference) == record["best"]
+    assert rec.info["calibration"]["views"] == 2 and len(rec.info["calibration"]["chamfer_cm"]) == 8
+    # the calibrated settings are what digitize uses by default
+    view = sorted((tiny_set / "stick_000" / "views").glob("y*"))[0]
+    from recon.extract import ExtractConfig
+
+    result = rec.digitize(view / "rgb_128.png", view / "mask_128.png", load_camera(view / "camera_128.json"),
+                          extract=ExtractConfig(resolution=32), colors=False)
+    assert result.record["inference"] == record["best"]
     with pytest.raises(InputError, match="silhouette_fill_floors"):
-        run_calibrate_level(LevelConfig(views=tiny_set, scans=("stick_000",), silhouette_fill_floors=(1.0,),
-                                        output=tmp_path / "bad.json"))
+        run_calibrate(CalibrateConfig(views=tiny_set, scans=("stick_000",), silhouette_fill_floors=(1.0,),
+                                      output=tmp_path / "bad.json"))
     # floors chosen on grown masks: each floor is one row, and growing the masks changes the meshes
-    grown = LevelConfig(views=tiny_set, scans=("stick_000",), levels=(0.5,), silhouette_fills=(0.5,),
-                        silhouette_fill_floors=(0.0, 0.05), mask_offset_px=3, view_step=2, image_resolution=128,
-                        resolution=32, output=tmp_path / "grown.json")
-    assert run_calibrate_level(grown) == 0
+    grown = CalibrateConfig(views=tiny_set, scans=("stick_000",), levels=(0.5,), silhouette_fills=(0.5,),
+                            silhouette_fill_floors=(0.0, 0.05), mask_offset_px=3, view_step=2, image_resolution=128,
+                            resolution=32, output=tmp_path / "grown.json")
+    assert run_calibrate(grown) == 0
     g = json.loads((tmp_path / "grown.json").read_text())
     assert g["mask_offset_px"] == 3 and [r["silhouette_fill_floor"] for r in g["rows"]] == [0.0, 0.05]
     exact = next(r for r in record["rows"] if (r["level"], r["depth_margin_m"], r["silhouette_fill"]) == (0.5, None, 0.5))
     assert g["rows"][1]["chamfer_cm"] != exact["chamfer_cm"]
     with pytest.raises(InputError, match="depth_margins_m"):
-        run_calibrate_level(LevelConfig(views=tiny_set, scans=("stick_000",), depth_margins_m=(-1.0,),
-                                        output=tmp_path / "bad.json"))
+        run_calibrate(CalibrateConfig(views=tiny_set, scans=("stick_000",), depth_margins_m=(-1.0,),
+                                      output=tmp_path / "bad.json"))
     with pytest.raises(InputError, match="silhouette_fills"):
-        run_calibrate_level(LevelConfig(views=tiny_set, scans=("stick_000",), silhouette_fills=(1.5,),
-                                        output=tmp_path / "bad.json"))
-    from pifu import load_reconstructor
-
-    assert rec.info["step"] == load_reconstructor().info["step"]  # the same weights, one more record
-    assert not rec.mirror_average
-    # calibrated with the mirror average: the model carries it, digitize follows it unless told otherwise
-    mirrored = LevelConfig(views=tiny_set, scans=("stick_000",), levels=(0.5,), silhouette_fills=(0.0,),
-                           mirror_average=True, view_step=2, image_resolution=128, resolution=32,
-                           output=tmp_path / "mirror.json", output_model=tmp_path / "mirror.safetensors")
-    assert run_calibrate_level(mirrored) == 0
-    m = json.loads((tmp_path / "mirror.json").read_text())
-    plain = next(r for r in record["rows"] if (r["level"], r["depth_margin_m"], r["silhouette_fill"]) == (0.5, None, None))
-    assert m["mirror_average"] and m["rows"][0]["chamfer_cm"] != plain["chamfer_cm"]
-    mrec = load(tmp_path / "mirror.safetensors")
-    assert mrec.mirror_average and mrec.info["extraction_level_calibration"]["mirror_average"]
-    view = sorted((tiny_set / "stick_000" / "views").glob("y*"))[0]
-    args = (view / "rgb_128.png", view / "mask_128.png", load_camera(view / "camera_128.json"))
-    from recon.extract import ExtractConfig
-
-    small = dict(extract=ExtractConfig(resolution=32), colors=False)
-    assert mrec.digitize(*args, **small)[1]["mirror_average"] is True
-    assert mrec.digitize(*args, **small, mirror_average=False)[1]["mirror_average"] is False
-    # recalibrated without it, the flag is dropped again
-    again = LevelConfig(views=tiny_set, scans=("stick_000",), checkpoint=tmp_path / "mirror.safetensors", levels=(0.5,),
-                        silhouette_fills=(0.0,), view_step=2, image_resolution=128, resolution=32,
-                        output=tmp_path / "again.json", output_model=tmp_path / "again.safetensors")
-    assert run_calibrate_level(again) == 0
-    assert not load(tmp_path / "again.safetensors").mirror_average
+        run_calibrate(CalibrateConfig(views=tiny_set, scans=("stick_000",), silhouette_fills=(1.5,),
+                                      output=tmp_path / "bad.json"))
+    assert rec.info["step"] == load().info["step"]  # the same weights, one more record

@@ -106,27 +106,6 @@ def test_dataset_items_agree_with_their_images_under_every_augmentation(tiny_set
     assert 0 < mirrored < 4 * len(ds)  # both branches of the flip were exercised
 
 
-def test_facing_target_follows_the_view_yaw_and_the_flip(tiny_set):
-    """The facing target: the subject faces +Z in the world, so a turntable view at yaw
-    0 sees it face the camera (normalised z = -1, the camera's z pointing into the
-    image), at yaw θ it faces (-sin θ, 0, -cos θ), and the mirror negates x."""
-    import json
-
-    from pifu.data import AugmentConfig, SamplingConfig, SingleImageDataset
-
-    ds = SingleImageDataset(tiny_set, 64, 1.1, SamplingConfig(points_per_view=64), AugmentConfig(), seed=0)
-    seen = set()
-    for epoch in range(3):
-        for i in range(len(ds)):
-            it = ds.item(i, epoch)
-            view = json.loads((ds.views[i].view_dir / "view.json").read_text())
-            assert view["pitch_deg"] == 0
-            t, m = np.radians(view["yaw_deg"]), -1.0 if it["frame"].mirror else 1.0
-            np.testing.assert_allclose(it["facing"].numpy(), [-m * np.sin(t), 0, -np.cos(t)], atol=1e-6)
-            seen.add((round(view["yaw_deg"]) % 360 != 0, it["frame"].mirror))
-    assert {(True, False), (True, True)} <= seen  # oblique views, mirrored and not
-
-
 def test_hull_share_lies_in_the_silhouette_with_true_labels(tiny_set):
     """The hull share: points inside the view's silhouette (cropped, zoomed, maybe
     mirrored), labelled by the winding number; a zero share leaves PIFu's items exactly
@@ -238,57 +217,11 @@ def test_true_depth_maps_bound_the_inside_points_of_every_view(tiny_set):
     assert 0 < mirrored < 3 * len(ds)
 
 
-@pytest.mark.parametrize("start_with_depth_maps, parts", [
-    (False, dict(depth_maps=True)), (False, dict(facing=True)), (False, dict(depth_maps=True, facing=True)),
-    (True, dict(facing=True)),
-])
-def test_grown_model_starts_as_the_model_it_grew_from(tiny_config, parts, start_with_depth_maps):
-    from pifu.model import grow_into
-
-    cfg = dataclasses.replace(tiny_config(), depth_maps=start_with_depth_maps)
-    torch.manual_seed(0)
-    plain = build_model(cfg).eval()
-    for p in plain.parameters():  # not a zero-initialised accident
-        p.data.normal_(0, 0.1)
-    grown = build_model(dataclasses.replace(cfg, **parts)).eval()
-    grow_into(grown, plain.state_dict())
-    img, pts = torch.randn(2, 3, 64, 64), torch.rand(2, 50, 3) * 2 - 1
+def test_untrained_depth_head_says_a_body_about_the_centre_plane(tiny_config):
+    net = build_model(dataclasses.replace(tiny_config(), depth_maps=True)).eval()
     with torch.no_grad():
-        a_maps, b_maps = plain.encode(img), grown.encode(img)
-        torch.testing.assert_close(plain.query(a_maps, pts), grown.query(b_maps, pts), rtol=0, atol=1e-6)
-        if start_with_depth_maps:  # the depth head gained the facing inputs at zero weight
-            torch.testing.assert_close(plain.depth_maps(a_maps)[-1], grown.depth_maps(b_maps)[-1], rtol=0, atol=1e-6)
-        elif grown.depth_head is not None:
-            front, back = grown.depth_maps(b_maps)[-1].mean((0, 2, 3)).tolist()
-            assert front < 0 < back  # the untrained depth head: a body about the centre plane
-        if grown.facing_head is not None:  # a facing the heads do not use yet
-            assert grown.facings(b_maps)[-1].abs().sum() > 0
-    with pytest.raises(ValueError, match="already have every part"):
-        grow_into(plain, plain.state_dict())
-
-
-def test_facing_reaches_the_heads(tiny_config):
-    """The facing vector is one per image (not interpolated to zero at the border), and
-    changing it changes both the occupancy and the depth maps."""
-    torch.manual_seed(0)
-    net = build_model(dataclasses.replace(tiny_config(), depth_maps=True, facing=True)).eval()
-    for p in net.parameters():
-        p.data.normal_(0, 0.1)
-    img = torch.randn(1, 3, 64, 64)
-    edge = torch.tensor([[[0.999, -0.999, 0.1], [0.0, 0.0, 0.1]]])
-    with torch.no_grad():
-        maps = net.encode(img)
-        facing = net.facings(maps)[-1]
-        assert facing.shape == (1, 3) and facing.abs().sum() > 0
-        assert torch.equal(maps[-1][:, -3:, -1, -1], facing)  # the same at every pixel
-        f, _, _ = net._head_input(maps[-1], edge, edge[..., 2], net.depth_features(edge[..., 2]))
-        torch.testing.assert_close(f[0, -3:, 0], facing[0])  # read exactly at the image's border
-        pts = torch.rand(1, 30, 3) * 2 - 1
-        occ = net.query(maps, pts)
-        net.facing_head.out.bias.data += 1.0  # another facing, the same image features
-        maps2 = net.encode(img)
-        assert not torch.allclose(net.query(maps2, pts), occ)
-        assert not torch.allclose(net.depth_maps(maps2)[-1], net.depth_maps(maps)[-1])
+        front, back = net.depth_maps(net.encode(torch.randn(2, 3, 64, 64)))[-1].mean((0, 2, 3)).tolist()
+    assert front < 0 < back
 
 
 def test_named_configs_and_parameter_counts(tiny_config):
@@ -299,10 +232,10 @@ def test_named_configs_and_parameter_counts(tiny_config):
     # intermediate supervision: one prediction per stack
     cfg = tiny_config()
     net = build_model(cfg)
-    out, depth, _ = net(torch.zeros(2, 3, 64, 64), torch.zeros(2, 7, 3))
+    out, depth = net(torch.zeros(2, 3, 64, 64), torch.zeros(2, 7, 3))
     assert len(out) == cfg.encoder.stacks and out[0].shape == (2, 7) and depth == []
     net = build_model(dataclasses.replace(cfg, depth_maps=True))
-    out, depth, _ = net(torch.zeros(2, 3, 64, 64), torch.zeros(2, 7, 3))
+    out, depth = net(torch.zeros(2, 3, 64, 64), torch.zeros(2, 7, 3))
     assert len(depth) == cfg.encoder.stacks and depth[0].shape == (2, 2, 32, 32)  # front, back at the maps' size
 
 
@@ -315,14 +248,11 @@ def test_config_round_trip_and_mismatch():
         config_from_dict(bad)
     with pytest.raises(InputError, match="format"):
         config_from_dict({**data, "format": "recon-pifu-config/0"})
-    # configs of the older formats (before depth maps; before facing) read as the models they described
-    old = {k: v for k, v in data.items() if k not in ("depth_maps", "depth_gap_unit", "facing")}
-    assert config_from_dict({**old, "format": "recon-pifu-config/1"}) == dataclasses.replace(
-        cfg, depth_maps=False, facing=False)
-    old = {k: v for k, v in data.items() if k != "facing"}
-    assert config_from_dict({**old, "format": "recon-pifu-config/2"}) == dataclasses.replace(cfg, facing=False)
-    with pytest.raises(InputError, match=r"missing keys \['facing'\]"):  # the current format needs it
+    old = {k: v for k, v in data.items() if k != "depth_maps"}
+    with pytest.raises(InputError, match=r"missing keys \['depth_maps'\]"):
         config_from_dict(old)
+    with pytest.raises(InputError, match="recon-pifu-config/5"):  # older formats are refused, by name
+        config_from_dict({**data, "format": "recon-pifu-config/3"})
     with pytest.raises(InputError, match="multiple of"):
         dataclasses.replace(cfg, encoder=dataclasses.replace(cfg.encoder, channels=60)).validate()
 

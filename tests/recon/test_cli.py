@@ -37,6 +37,32 @@ def test_help_shows_each_default_and_an_empty_one_as_none():
     assert "names to keep (default: none)" in text and "sizes (default: 2 3)" in text
 
 
+def test_verb_summaries_are_the_command_docstrings():
+    """recon --help lists each verb by a summary written in the CLI's table, so that it
+    imports nothing; the table must say what the class itself says."""
+    from recon.cli import GROUPS, VERBS, resolve
+    from recon.cliargs import describe
+
+    table = dict(VERBS)
+    for verbs in (g[1] for g in GROUPS.values()):
+        table.update({f"sub {k}": v for k, v in verbs.items()})
+    for name, (target, summary) in table.items():
+        assert describe(resolve(target)) == summary, name
+
+
+@pytest.mark.parametrize("argv, forbidden", [
+    (["--help"], ("torch", "trimesh", "pifu", "eval", "recon.extract")),
+    (["extract", "--help"], ("pifu", "eval", "pifu.model", "recon.render")),
+    (["bench", "--help"], ("torch", "pifu", "eval")),
+])
+def test_help_imports_only_what_the_verb_needs(argv, forbidden):
+    code = ("import sys\nfrom recon.cli import main\ntry:\n    main(%r)\nexcept SystemExit:\n    pass\n"
+            "print('MODULES', ' '.join(sorted(sys.modules)))" % (argv,))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    loaded = set(out.rsplit("MODULES", 1)[1].split())
+    assert not [m for m in forbidden if m in loaded or any(x.startswith(m + ".") for x in loaded)]
+
+
 def test_console_module_runs():
     proc = subprocess.run([sys.executable, "-m", "recon.cli", "extract", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0
@@ -51,13 +77,15 @@ def test_extract_writes_mesh_and_stats(tmp_path, suffix, capsys):
     mesh = read_mesh(out)
     assert mesh.is_watertight and mesh.volume > 0
     record = json.loads(stats.read_text())
-    for key in ("evaluations", "dense_evaluations", "seconds", "vertices", "faces", "watertight"):
-        assert key in record
+    ext = record["extraction"]
+    for key in ("evaluations", "dense_evaluations", "seconds"):
+        assert key in ext
     # isotropic grid over the torus' flat box: 48 points along the longest axes
-    assert record["grid_shape"][0] == record["grid_shape"][2] == 48 and record["grid_shape"][1] < 48
-    assert record["dense_evaluations"] == int(np.prod(record["grid_shape"]))
+    assert ext["grid_shape"][0] == ext["grid_shape"][2] == 48 and ext["grid_shape"][1] < 48
+    assert ext["dense_evaluations"] == int(np.prod(ext["grid_shape"]))
     assert record["watertight"] is True and record["faces"] == len(mesh.faces)
-    assert record["evaluations"] < record["dense_evaluations"]
+    assert ext["evaluations"] < ext["dense_evaluations"]
+    assert record["seconds"]["total"] == pytest.approx(sum(v for k, v in record["seconds"].items() if k != "total"))
     assert "wrote" in capsys.readouterr().out
 
 
@@ -67,7 +95,8 @@ def test_extract_dense_with_post_processing(tmp_path):
                "--decimate-faces", "2000", "-o", str(out), "--stats", str(stats)])  # fmt: skip
     assert rc == 0
     record = json.loads(stats.read_text())
-    assert record["mode"] == "dense" and record["evaluations"] == record["dense_evaluations"] == 40**3
+    ext = record["extraction"]
+    assert ext["mode"] == "dense" and ext["evaluations"] == ext["dense_evaluations"] == 40**3
     assert abs(record["faces"] - 2000) <= 20 and record["watertight"]
     assert [s["name"] for s in record["post"]["steps"]][-1] in ("normals", "compute_normals", "reorient")
 

@@ -3,8 +3,7 @@ seeded by a model of the background (no network, nothing downloaded).
 
 GrabCut seeded only by a box learns its foreground colours from everything inside the
 box. When the person fills a tenth of it (a side view) those colours are mostly
-background, and GrabCut keeps whole blobs of a gradient backdrop as "person" (IoU 0.2 to
-0.4 on 3 of the first 40 held-out views; docs/PIFU.md "Stage 9"). Here the seed says
+background, and GrabCut keeps whole blobs of a gradient backdrop as "person". Here the seed says
 which pixels the background already explains, by one of two models, both fitted to the
 image itself:
 
@@ -41,24 +40,19 @@ __all__ = [
     "centred_box",
     "noise_sigma",
     "keep_sharp_seeds",
-    "SEEDS",
 ]
-
-#: ``seed`` choices of :func:`segment_person`: a model of the background (the default),
-#: or the centred box alone (plain GrabCut, as before stage 9).
-SEEDS = ("background", "box")
 
 
 @dataclass
 class Segmentation:
     mask: np.ndarray  # (H, W) bool, the largest connected component
-    seed: str  # the seed used: "smooth backdrop", "frame colours" or "box"
-    backdrop_explained: float  # fraction of the frame the smooth backdrop explains (nan with seed "box")
-    threshold: float  # colour distance above which a pixel seeded the foreground (nan with seed "box")
+    seed: str  # what seeded GrabCut: "smooth backdrop", "frame colours" or "centred box" (nothing else to go by)
+    backdrop_explained: float  # fraction of the frame the smooth backdrop explains
+    threshold: float  # colour distance above which a pixel seeded the foreground
 
     def describe(self) -> str:
-        if self.seed == "box":
-            return "GrabCut seeded by a centred box"
+        if self.seed == "centred box":
+            return "GrabCut seeded by a centred box (every pixel stood out from the background model)"
         return (f"GrabCut seeded by the {self.seed} (the smooth backdrop explains {100 * self.backdrop_explained:.0f} % "
                 f"of the frame; threshold {self.threshold:.3f})")
 
@@ -229,31 +223,27 @@ def _grabcut(rgb: np.ndarray, seeds: np.ndarray | None, rect, iterations: int) -
     return _largest_component((labels == cv2.GC_FGD) | (labels == cv2.GC_PR_FGD))
 
 
-def segment_person(rgb: np.ndarray, *, seed: str = "background", box_fraction: float = 0.9,
+def segment_person(rgb: np.ndarray, *, box_fraction: float = 0.9,
                    threshold: float = 0.06, explained_fraction: float = 0.9, iterations: int = 5) -> Segmentation:
     """Segment the person in ``rgb`` (H, W, 3), assumed roughly centred, inside the
     centred box covering ``box_fraction`` of each side, with background in the frame
     around it.
 
-    ``seed="background"``: a pixel seeds the foreground where the background model is
-    more than ``threshold`` away from its colour (RGB in [0, 1]; raised to 4.5 sigmas of
-    the frame's pixel noise for noisy images). The model is the smooth backdrop if it
-    explains at least ``explained_fraction`` of the frame, else the frame's colours.
-    ``seed="box"``: plain GrabCut from the box. Returns the largest connected component;
-    an empty mask when nothing stands out."""
+    A pixel seeds the foreground where the background model is more than ``threshold``
+    away from its colour (RGB in [0, 1]; raised to 4.5 sigmas of the frame's pixel noise
+    for noisy images). The model is the smooth backdrop if it explains at least
+    ``explained_fraction`` of the frame, else the frame's colours; where every pixel
+    stands out, GrabCut starts from the centred box alone. Returns the largest connected
+    component; an empty mask when nothing stands out."""
     import cv2
 
     rgb = np.asarray(rgb, np.float32)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise InputError(f"segment_person: expected an (H, W, 3) image, got shape {rgb.shape}")
-    if seed not in SEEDS:
-        raise InputError(f"segment_person: seed must be one of {', '.join(SEEDS)}, got {seed!r}")
     if not 0.0 < box_fraction < 1.0:
         raise InputError(f"segment_person: box_fraction must lie in (0, 1) (a frame must remain), got {box_fraction}")
     h, w = rgb.shape[:2]
     rect = _centred_rect((h, w), box_fraction)
-    if seed == "box":
-        return Segmentation(_grabcut(rgb, None, rect, iterations), "box", float("nan"), float("nan"))
     frame = ~centred_box((h, w), box_fraction)
     thr = max(threshold, 4.5 * noise_sigma(rgb, frame))
     backdrop = np.linalg.norm(rgb - fit_smooth_backdrop(rgb), axis=2)
@@ -266,14 +256,13 @@ def segment_person(rgb: np.ndarray, *, seed: str = "background", box_fraction: f
     if not stands_out.any():
         return Segmentation(np.zeros((h, w), bool), used, explained, thr)
     if stands_out.all():  # no pixel the model explains: nothing to learn the background from
-        return Segmentation(_grabcut(rgb, None, rect, iterations), "box", explained, thr)
+        return Segmentation(_grabcut(rgb, None, rect, iterations), "centred box", explained, thr)
     seeds = np.where(keep_sharp_seeds(stands_out, rgb, thr), cv2.GC_PR_FGD, cv2.GC_PR_BGD).astype(np.uint8)
     seeds[frame & ~stands_out] = cv2.GC_BGD
     return Segmentation(_grabcut(rgb, seeds, None, iterations), used, explained, thr)
 
 
-def grabcut_mask(rgb: np.ndarray, box_fraction: float = 0.9, iterations: int = 5, *,
-                 seed: str = "background") -> np.ndarray:
+def grabcut_mask(rgb: np.ndarray, box_fraction: float = 0.9, iterations: int = 5) -> np.ndarray:
     """(H, W) bool: :func:`segment_person`'s mask (the fallback for plain RGB without a
     mask). Deterministic: it reseeds OpenCV's random generator."""
-    return segment_person(rgb, seed=seed, box_fraction=box_fraction, iterations=iterations).mask
+    return segment_person(rgb, box_fraction=box_fraction, iterations=iterations).mask

@@ -1,10 +1,10 @@
-"""The segmentation fallback (pifu.segment): its two background models against analytic
+"""The segmentation fallback (recon.segment): its two background models against analytic
 and brute-force references, and GrabCut seeded by them on scenes where the box seed fails."""
 
 import numpy as np
 import pytest
 
-from pifu.segment import (centred_box, fit_smooth_backdrop, frame_colour_distance, grabcut_mask, noise_sigma,
+from recon.segment import (centred_box, fit_smooth_backdrop, frame_colour_distance, grabcut_mask, noise_sigma,
                           segment_person)
 from recon.errors import InputError
 
@@ -95,8 +95,10 @@ def test_backdrop_seed_keeps_the_blobs_of_a_gradient_backdrop_out():
     seg = segment_person(img)
     assert seg.seed == "smooth backdrop" and seg.backdrop_explained > 0.99 and seg.threshold == 0.06
     assert _iou(seg.mask, fig) > 0.95
-    box = segment_person(img, seed="box")
-    assert box.seed == "box" and _iou(box.mask, fig) < 0.5  # the scene reproduces the failure
+    from recon.segment import _centred_rect, _grabcut
+
+    box = _grabcut(img, None, _centred_rect(img.shape[:2], 0.9), 5)  # GrabCut from the box alone
+    assert _iou(box, fig) < 0.5  # the scene reproduces the failure the backdrop seed avoids
     assert (grabcut_mask(img) == seg.mask).all()
     # with sensor noise the threshold rises with it (4.5 sigmas) and the seed still holds
     noisy = np.clip(img + np.random.default_rng(1).normal(0, 0.03, img.shape), 0, 1).astype(np.float32)
@@ -122,8 +124,6 @@ def test_nothing_to_segment_and_bad_arguments():
     assert not segment_person(flat).mask.any()  # load_subject then says "no person found"
     with pytest.raises(InputError, match=r"expected an \(H, W, 3\) image, got shape \(50, 40\)"):
         segment_person(flat[..., 0])
-    with pytest.raises(InputError, match="seed must be one of background, box, got 'magic'"):
-        segment_person(flat, seed="magic")
     with pytest.raises(InputError, match=r"box_fraction must lie in \(0, 1\)"):
         segment_person(flat, box_fraction=1.0)
 
@@ -131,7 +131,7 @@ def test_nothing_to_segment_and_bad_arguments():
 def test_only_sharp_rimmed_regions_seed_the_foreground():
     """A person meets its backdrop in a step; a small soft blob of the backdrop, which the
     8-knot spline cannot follow, fades out: it must not seed the foreground."""
-    from pifu.segment import keep_sharp_seeds
+    from recon.segment import keep_sharp_seeds
 
     h, w = 160, 160
     yy, xx = np.mgrid[0:h, 0:w]

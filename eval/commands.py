@@ -1,0 +1,212 @@
+"""The evaluation verbs of ``recon``: synthetic ground truth, metrics, benchmarks and
+calibration, each a dataclass with ``main()`` (work is imported inside ``main``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+from recon.errors import InputError
+
+from .bench_compare import BenchCompareConfig
+from .bench_digitize import BenchDigitizeConfig
+from .bench_eval import BenchEvalConfig
+from .calibrate import CalibrateConfig
+from .datasets import SingleImageSetConfig
+from .metrics import EvalConfig
+from .synth import ScanSetConfig
+from .video import VideoConfig
+
+@dataclass
+class BenchExtractCommand:
+    """Benchmark adaptive vs dense extraction on a posed anny body (JSON + PNG chart)."""
+
+    output_dir: Path = field(
+        default=Path("out/bench_extract"), metadata={"help": "folder for bench_extract.json and the chart"}
+    )
+    resolutions: tuple[int, ...] = field(default=(128, 256, 512), metadata={"help": "grid resolutions to run"})
+    dense_max: int = field(
+        default=512, metadata={"help": "run the dense reference only up to this resolution (it is slow)"}
+    )
+    coarse_resolution: int = field(default=32, metadata={"help": "adaptive: blocks along the longest axis"})
+    pose: str = field(default="a-pose", metadata={"help": "body pose preset"})
+    force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+
+    def main(self) -> int:
+        from .bench_extract import run_bench_extract
+
+        return run_bench_extract(self)
+
+
+@dataclass
+class BenchRenderCommand:
+    """Benchmark the CPU renderer: milliseconds per view of an anny body (JSON)."""
+
+    output: Path = field(default=Path("out/bench_render.json"), metadata={"help": "JSON record", "aliases": ("-o",)})
+    resolutions: tuple[int, ...] = field(default=(512, 1024), metadata={"help": "image sizes"})
+    repeats: int = field(default=15, metadata={"help": "timed renders per setting (the median is reported)"})
+    force: bool = field(default=False, metadata={"help": "overwrite the output"})
+
+    def main(self) -> int:
+        from .bench_render import run_bench_render
+
+        return run_bench_render(self)
+
+
+@dataclass
+class SynthSingleImageCommand:
+    """Render a single-image (PIFu-style) set from scan folders: RGB, mask, normals, depth, cameras."""
+
+    scans: Path = field(
+        metadata={"help": "folder of scan folders (each with scan.ply, as `recon synth scans` writes)", "positional": True}
+    )
+    output: Path = field(metadata={"help": "output folder (created if its parent exists; resumable)", "aliases": ("-o",)})
+    config: SingleImageSetConfig = field(default_factory=SingleImageSetConfig, metadata={"group": "views"})
+    limit: Optional[int] = field(default=None, metadata={"help": "render only the first N scans"})
+
+    def main(self) -> int:
+        from .datasets import write_single_image_set
+
+        if not self.scans.is_dir():
+            raise InputError(f"scans folder {self.scans} does not exist")
+        dirs = sorted(d for d in self.scans.iterdir() if d.is_dir() and not d.name.startswith("."))
+        if self.limit is not None:
+            dirs = dirs[: self.limit]
+        if not dirs:
+            raise InputError(f"scans folder {self.scans}: expected scan folders inside, found none")
+        counts = write_single_image_set(dirs, self.output, self.config)
+        print(
+            f"{self.output}: {counts['scans']} scans x {counts['views_per_scan']} views; "
+            f"{counts['views_written']} written, {counts['views_skipped']} already complete"
+        )
+        return 0
+
+
+@dataclass
+class EvalCommand:
+    """Evaluate a reconstruction (or a folder of them) against ground truth: Chamfer, P2S, Normal, F-score, IoU."""
+
+    prediction: Path = field(metadata={"help": "predicted mesh, or a folder of them", "positional": True})
+    gt: Path = field(metadata={"help": "GT mesh, or a folder of them (matched by file stem)", "positional": True})
+    json: Optional[Path] = field(default=None, metadata={"help": "one pair: write the JSON record here"})
+    heatmap: tuple[Path, ...] = field(
+        default=(), metadata={"help": "one pair: heatmap outputs (.ply/.glb/.obj mesh and/or .png picture)"}
+    )
+    output_dir: Optional[Path] = field(default=None, metadata={"help": "folders: write metrics.md/.csv/.json here"})
+    heatmap_dir: Optional[Path] = field(default=None, metadata={"help": "folders: write <stem> heatmaps here"})
+    metrics: EvalConfig = field(default_factory=EvalConfig, metadata={"group": "metrics"})
+    force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+
+    def main(self) -> int:
+        from .metrics import evaluate_files, evaluate_folders, summary
+
+        if self.prediction.is_dir() != self.gt.is_dir():
+            raise InputError(
+                f"expected two mesh files or two folders, got {self.prediction} "
+                f"({'folder' if self.prediction.is_dir() else 'file'}) and {self.gt} "
+                f"({'folder' if self.gt.is_dir() else 'file'})"
+            )
+        if self.prediction.is_dir():
+            rows = evaluate_folders(
+                self.prediction, self.gt, self.metrics,
+                output_dir=self.output_dir, heatmap_dir=self.heatmap_dir, force=self.force,
+            )  # fmt: skip
+            print(f"evaluated {len(rows)} pairs" + (f"; tables in {self.output_dir}" if self.output_dir else ""))
+            return 0
+        result = evaluate_files(
+            self.prediction, self.gt, self.metrics,
+            json_path=self.json, heatmap=list(self.heatmap) or None, force=self.force,
+        )  # fmt: skip
+        print(summary(result))
+        return 0
+
+
+@dataclass
+class BenchEvalCommand(BenchEvalConfig):
+    """Benchmark the evaluator against a PIFuHD/ICON-style trimesh evaluator (JSON + PNG chart)."""
+
+    def main(self) -> int:
+        from .bench_eval import run_bench_eval
+
+        return run_bench_eval(self)
+
+
+@dataclass
+class SynthScansCommand(ScanSetConfig):
+    """Generate synthetic clothed-human scans (scan.ply + meta.json per folder), resumable."""
+
+    output: Path = field(default=Path("out/scans"), metadata={"help": "output folder", "aliases": ("-o",)})
+
+    def main(self) -> int:
+        from .synth import write_scan_set
+
+        counts = write_scan_set(self.output, self)
+        print(f"{self.output}: {counts['written']} scans written, {counts['skipped']} already complete")
+        return 0
+
+
+@dataclass
+class SynthVideoCommand(VideoConfig):
+    """Generate a synthetic multi-view video of a clothed subject in the ZJU-MoCap layout, resumable."""
+
+    output: Path = field(default=Path("out/video"), metadata={"help": "output folder", "aliases": ("-o",)})
+    force: bool = field(default=False, metadata={"help": "rewrite annots.npy of a finished video"})
+
+    def main(self) -> int:
+        from .video import write_video_set
+
+        counts = write_video_set(self.output, self, force=self.force)
+        print(
+            f"{self.output}: {counts['frames']} frames x {counts['views']} views "
+            f"(train {counts['train_views']}, held out {counts['test_views']}); {counts['rendered']} frames rendered"
+        )
+        return 0
+
+@dataclass
+class BenchSynthCommand:
+    """Benchmark synthetic data generation: scans and 512² single-image views (JSON)."""
+
+    output: Path = field(default=Path("out/bench_synth.json"), metadata={"help": "JSON record", "aliases": ("-o",)})
+    work_dir: Path = field(default=Path("out/bench_synth"), metadata={"help": "scratch folder (replaced)"})
+    count: int = field(default=10, metadata={"help": "scans to generate and render"})
+    views: int = field(default=36, metadata={"help": "yaw views per scan"})
+    resolution: int = field(default=512, metadata={"help": "image size"})
+    workers: int = field(default=2, metadata={"help": "worker processes"})
+    tiny: bool = field(default=False, metadata={"help": "coarse garments (not the default quality)"})
+    seed: int = field(default=0, metadata={"help": "seed of scan 0"})
+    force: bool = field(default=False, metadata={"help": "overwrite the output and scratch folder"})
+
+    def main(self) -> int:
+        from .bench_synth import run_bench_synth
+
+        return run_bench_synth(self)
+
+@dataclass
+class BenchDigitizeCommand(BenchDigitizeConfig):
+    """Benchmark single-image digitization on held-out synthetic views: Chamfer/P2S/Normal and seconds (JSON + chart)."""
+
+    def main(self) -> int:
+        from .bench_digitize import run_bench_digitize
+
+        return run_bench_digitize(self)
+
+
+@dataclass
+class BenchCompareCommand(BenchCompareConfig):
+    """Compare two benchmark records view by view: paired differences of each metric (JSON)."""
+
+    def main(self) -> int:
+        from .bench_compare import run_bench_compare
+
+        return run_bench_compare(self)
+
+
+@dataclass
+class CalibrateCommand(CalibrateConfig):
+    """Choose a model's inference settings (level, carving, fill) on validation views; writes a calibrated model."""
+
+    def main(self) -> int:
+        from .calibrate import run_calibrate
+
+        return run_calibrate(self)

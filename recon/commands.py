@@ -1,0 +1,207 @@
+"""The ``recon extract`` and ``recon digitize`` verbs: each a dataclass with ``main()``.
+
+Both end in the one pipeline, :func:`recon.pipeline.field_to_mesh`. ``digitize``
+finds its method through :mod:`recon.methods`, so this module imports no network code.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+from .errors import InputError
+from .extract import ExtractConfig
+from .post import PostConfig
+
+__all__ = ["ExtractCommand", "DigitizeCommand", "SurfaceOverrides", "IMAGE_SUFFIXES"]
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def _print_written(path: Path, record: dict) -> None:
+    s = record["extraction"]
+    print(f"wrote {path}: {record['vertices']} vertices, {record['faces']} faces, watertight={record['watertight']}; "
+          f"{s['mode']} {s['resolution']}: {s['evaluations']} evaluations ({100 * s['evaluated_fraction']:.2f}% of "
+          f"dense); {record['seconds']['total']:.2f} s")
+
+
+@dataclass
+class ExtractCommand:
+    """Extract a mesh from a field (built-in shape or mesh file) and write it."""
+
+    field_spec: str = field(
+        metadata={
+            "help": "the field: sphere, box, torus, capsules (a 1.8 m stick figure) or mesh:PATH",
+            "flag": "--field",
+            "metavar": "FIELD",
+        }
+    )
+    output: Path = field(metadata={"help": "output mesh (.obj, .ply or .glb)", "aliases": ("-o",)})
+    extract: ExtractConfig = field(default_factory=ExtractConfig, metadata={"group": "extraction"})
+    post: PostConfig = field(default_factory=PostConfig, metadata={"group": "post-processing"})
+    bounds: Optional[tuple[float, float, float, float, float, float]] = field(
+        default=None,
+        metadata={"help": "override the field's box: XMIN YMIN ZMIN XMAX YMAX ZMAX in metres", "metavar": "M"},
+    )
+    stats: Optional[Path] = field(default=None, metadata={"help": "write a JSON record of the run here"})
+    force: bool = field(default=False, metadata={"help": "overwrite existing output files"})
+
+    def main(self) -> int:
+        from .field import Bounds, field_from_spec
+        from .io import check_output_path, write_json, write_mesh
+        from .pipeline import field_to_mesh
+
+        # Check every output before any heavy work, so a typo costs nothing.
+        check_output_path(self.output, force=self.force)
+        if self.stats is not None:
+            check_output_path(self.stats, force=self.force, suffixes=(".json",))
+        bounds = None
+        if self.bounds is not None:
+            bounds = Bounds(tuple(self.bounds[:3]), tuple(self.bounds[3:]))
+        result = field_to_mesh(field_from_spec(self.field_spec, bounds), self.extract, self.post)
+        write_mesh(result.mesh, self.output, force=self.force)
+        _print_written(self.output, result.record)
+        if self.stats is not None:
+            write_json({**result.record, "output": str(self.output)}, self.stats, force=self.force)
+        return 0
+
+
+@dataclass
+class SurfaceOverrides:
+    """How the occupancy becomes a surface, where it should differ from the model file's settings."""
+
+    level: Optional[float] = field(
+        default=None, metadata={"help": "occupancy level of the surface (default: the model file's)"},
+    )
+    depth_margin_m: Optional[float] = field(
+        default=None,
+        metadata={"help": "carve away occupancy more than this (m) in front of or behind the model's predicted depth "
+                          "maps (default: the model file's; inf: no carving)"},
+    )
+    silhouette_fill: Optional[float] = field(
+        default=None,
+        metadata={"help": "fill rays through the mask that never reach the level: their surface goes where the "
+                          "occupancy is at least this fraction of the ray's maximum (default: the model file's; "
+                          "0: no fill)"},
+    )
+    silhouette_fill_floor: Optional[float] = field(
+        default=None,
+        metadata={"help": "do not fill a masked ray whose occupancy never exceeds this: the mask is taken to be wrong "
+                          "there (default: the model file's)"},
+    )
+
+    def as_kwargs(self) -> dict:
+        return {"level": self.level, "depth_margin_m": self.depth_margin_m, "silhouette_fill": self.silhouette_fill,
+                "silhouette_fill_floor": self.silhouette_fill_floor}
+
+
+def _default_post() -> PostConfig:
+    return PostConfig(keep_largest=True)
+
+
+@dataclass
+class DigitizeCommand:
+    """Digitize a person from one image (or a folder of images) into a watertight mesh."""
+
+    image: Path = field(metadata={"help": "RGB/RGBA image, or a folder of images", "positional": True})
+    output: Path = field(metadata={"help": "output mesh (.ply/.obj/.glb), or a folder for a folder of images", "aliases": ("-o",)})
+    method: str = field(default="pifu", metadata={"help": "the single-image method (recon.methods)"})
+    mask: Optional[Path] = field(
+        default=None,
+        metadata={"help": "subject mask (white = person), or a folder of masks named like the images; "
+                          "default: the alpha channel, else GrabCut seeded by a model of the background"},
+    )
+    camera: Optional[Path] = field(
+        default=None,
+        metadata={"help": "camera JSON (as recon synth writes): the mesh comes out in its world frame; or a folder "
+                          "of <image stem>.json; default: the image's own orthographic frame"},
+    )
+    checkpoint: Optional[Path] = field(
+        default=None, metadata={"help": "model.safetensors from recon train (default: the method's shipped model)"}
+    )
+    resolution: int = field(default=256, metadata={"help": "extraction grid resolution along the view cube"})
+    dense: bool = field(default=False, metadata={"help": "evaluate the dense grid instead of adaptively"})
+    surface: SurfaceOverrides = field(default_factory=SurfaceOverrides, metadata={"group": "surface"})
+    colors: bool = field(default=True, metadata={"help": "vertex colours sampled from the image (front projection)"})
+    subject_size_m: float = field(
+        default=1.7, metadata={"help": "without a camera: the larger side of the subject's mask box in metres"}
+    )
+    subject_depth_m: Optional[float] = field(
+        default=None, metadata={"help": "with a camera: camera depth of the subject's centre (default: width/scale)"}
+    )
+    device: str = field(default="auto", metadata={"help": "auto, cpu or cuda"})
+    post: PostConfig = field(default_factory=_default_post, metadata={"group": "post-processing"})
+    stats: Optional[Path] = field(default=None, metadata={"help": "write a JSON record of the run here"})
+    force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+
+    def jobs(self) -> list[tuple[Path, Optional[Path], Optional[Path], Path]]:
+        """(image, mask, camera file, output) per image, every input and output checked."""
+        from .io import check_output_path, prepare_output_folder
+
+        if not self.image.exists():
+            raise InputError(f"image {self.image}: no such file or folder")
+        if not self.image.is_dir():
+            return [(self.image, self.mask, self.camera, check_output_path(self.output, force=self.force))]
+        images = sorted(p for p in self.image.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not images:
+            raise InputError(f"image folder {self.image}: no images inside (expected {', '.join(IMAGE_SUFFIXES)})")
+        for name, path in (("mask", self.mask), ("camera", self.camera)):
+            if path is not None and not path.is_dir():
+                raise InputError(f"--{name} {path}: expected a folder when IMAGE is a folder")
+        out_dir = prepare_output_folder(self.output)
+        jobs = []
+        for img in images:
+            mask = None
+            if self.mask is not None:
+                found = sorted(p for p in self.mask.iterdir() if p.stem == img.stem)
+                if not found:
+                    raise InputError(f"mask folder {self.mask}: no mask for {img.name} (expected {img.stem}.<ext>)")
+                mask = found[0]
+            cam = None
+            if self.camera is not None:
+                cam = self.camera / f"{img.stem}.json"
+                if not cam.is_file():
+                    raise InputError(f"camera folder {self.camera}: no {cam.name} for {img.name}")
+            jobs.append((img, mask, cam, check_output_path(out_dir / f"{img.stem}.ply", force=self.force)))
+        return jobs
+
+    def main(self) -> int:
+        from .camera import load_camera
+        from .io import check_output_path, write_json, write_mesh
+        from .methods import load_method
+        from .pipeline import field_to_mesh
+
+        method = load_method(self.method, "image")
+        jobs = self.jobs()
+        if self.stats is not None:
+            check_output_path(self.stats, force=self.force, suffixes=(".json",))
+        model = method.load(self.checkpoint, _device(self.device))
+        extract = ExtractConfig(resolution=self.resolution, dense=self.dense)
+        records = []
+        for img, mask, cam, out in jobs:
+            source = model.field(
+                img, mask, load_camera(cam) if cam is not None else None, subject_depth_m=self.subject_depth_m,
+                subject_size_m=self.subject_size_m, **self.surface.as_kwargs(),
+            )
+            result = field_to_mesh(source, extract, self.post, colors=self.colors)
+            write_mesh(result.mesh, out, force=self.force)
+            record = {"method": self.method, **result.record, "output": str(out)}
+            records.append(record)
+            for note in record["notes"]:
+                print(f"note: {note}", file=sys.stderr)
+            _print_written(out, record)
+        if self.stats is not None:
+            write_json(records[0] if len(records) == 1 else {"images": records}, self.stats, force=self.force)
+        return 0
+
+
+def _device(name: str) -> str:
+    if name not in ("auto", "cpu", "cuda"):
+        raise InputError(f"device: expected auto, cpu or cuda, got {name!r}")
+    if name != "auto":
+        return name
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
