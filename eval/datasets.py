@@ -40,6 +40,7 @@ from recon.camera import OrthographicCamera
 from recon.errors import InputError
 from recon.parallel import worker_context
 from recon.render import Lighting, Renderer, normal_to_image
+from recon.single_image_set import file_name
 
 __all__ = [
     "subject_centre",
@@ -192,12 +193,12 @@ def render_views(mesh, views: Sequence[tuple[int, float, float]], cfg: SingleIma
             out = renderer.render(cam, ("mask", "depth", "normal", "rgb"), lighting=light, background=bg)
             coverage = subject_coverage(cam, mesh.vertices)
             back_n, back_mask = back_normal_map(renderer, cam, center, size, yaw, pitch)
-            files[f"rgb_{res}.png"] = (np.clip(out["rgb"], 0, 1) * 255 + 0.5).astype(np.uint8)
-            files[f"mask_{res}.png"] = out["mask"].astype(np.uint8) * 255
-            files[f"normal_front_{res}.png"] = (normal_to_image(out["normal"], out["mask"], 0.0) * 255 + 0.5).astype(np.uint8)
-            files[f"normal_back_{res}.png"] = (normal_to_image(back_n, back_mask, 0.0) * 255 + 0.5).astype(np.uint8)
-            files[f"depth_{res}.png"] = np.clip(np.round(out["depth"] * 1e4), 0, 65535).astype(np.uint16)
-            files[f"camera_{res}.json"] = cam.to_dict()
+            files[file_name("rgb", res)] = (np.clip(out["rgb"], 0, 1) * 255 + 0.5).astype(np.uint8)
+            files[file_name("mask", res)] = out["mask"].astype(np.uint8) * 255
+            files[file_name("normal_front", res)] = (normal_to_image(out["normal"], out["mask"], 0.0) * 255 + 0.5).astype(np.uint8)
+            files[file_name("normal_back", res)] = (normal_to_image(back_n, back_mask, 0.0) * 255 + 0.5).astype(np.uint8)
+            files[file_name("depth", res)] = np.clip(np.round(out["depth"] * 1e4), 0, 65535).astype(np.uint16)
+            files[file_name("camera", res)] = cam.to_dict()
         files["view.json"] = {
             "yaw_deg": yaw,
             "pitch_deg": pitch,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Literal, Optional
 
 from .errors import InputError
 from .extract import ExtractConfig
@@ -131,7 +131,8 @@ class DigitizeCommand:
     subject_depth_m: Optional[float] = field(
         default=None, metadata={"help": "with a camera: camera depth of the subject's centre (default: width/scale)"}
     )
-    device: str = field(default="auto", metadata={"help": "auto, cpu or cuda"})
+    device: Literal["auto", "cpu", "cuda"] = field(
+        default="auto", metadata={"help": "where the network runs (auto: CUDA when torch sees a GPU)"})
     post: PostConfig = field(default_factory=_default_post, metadata={"group": "post-processing"})
     stats: Optional[Path] = field(default=None, metadata={"help": "write a JSON record of the run here"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
@@ -172,12 +173,13 @@ class DigitizeCommand:
         from .io import check_output_path, write_json, write_mesh
         from .methods import load_method
         from .pipeline import field_to_mesh
+        from .train import resolve_device
 
         method = load_method(self.method, "image")
         jobs = self.jobs()
         if self.stats is not None:
             check_output_path(self.stats, force=self.force, suffixes=(".json",))
-        model = method.load(self.checkpoint, _device(self.device))
+        model = method.load(self.checkpoint, resolve_device(self.device))
         extract = ExtractConfig(resolution=self.resolution, dense=self.dense)
         records = []
         for img, mask, cam, out in jobs:
@@ -195,13 +197,3 @@ class DigitizeCommand:
         if self.stats is not None:
             write_json(records[0] if len(records) == 1 else {"images": records}, self.stats, force=self.force)
         return 0
-
-
-def _device(name: str) -> str:
-    if name not in ("auto", "cpu", "cuda"):
-        raise InputError(f"device: expected auto, cpu or cuda, got {name!r}")
-    if name != "auto":
-        return name
-    import torch
-
-    return "cuda" if torch.cuda.is_available() else "cpu"

@@ -52,10 +52,11 @@ from dataclasses import asdict, dataclass, field as dc_field
 from typing import TYPE_CHECKING, Optional
 
 import numpy as np
-import trimesh
 
 from .errors import FieldError, InputError, ResourceError
-if TYPE_CHECKING:  # torch is imported with recon.field; keep `recon --help` fast
+if TYPE_CHECKING:  # torch comes with recon.field and trimesh costs most of a CLI start-up: imported where used
+    import trimesh
+
     from .field import Bounds, Field
 from .profiling import PeakMemory, Stopwatch, available_memory_bytes
 
@@ -257,6 +258,8 @@ def _weld(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 def _to_mesh(grid: Grid, verts_padded: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
     # Padded index p corresponds to grid index p - 1.
+    import trimesh
+
     world = np.asarray(grid.origin) + (verts_padded - 1.0) * grid.spacing
     return trimesh.Trimesh(world.astype(np.float32), faces.astype(np.int64), process=False)
 

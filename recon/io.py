@@ -48,12 +48,14 @@ import struct
 import tempfile
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any, BinaryIO, Literal, Union
+from typing import TYPE_CHECKING, Any, BinaryIO, Literal, Union
 
 import numpy as np
-import trimesh
 
 from recon.errors import InputError, OutputExistsError
+
+if TYPE_CHECKING:  # trimesh costs most of a CLI start-up: imported where used
+    import trimesh
 
 __all__ = [
     "MESH_SUFFIXES",
@@ -328,6 +330,8 @@ def _check_obj_is_text(source: pathlib.Path) -> None:
 
 
 def _describe_geometries(geometries: Sequence[Any]) -> str:
+    import trimesh
+
     if not geometries:
         return "nothing (an empty file or scene)"
     parts = []
@@ -342,6 +346,8 @@ def _describe_geometries(geometries: Sequence[Any]) -> str:
 
 
 def _as_single_mesh(loaded: Any, source: pathlib.Path) -> trimesh.Trimesh:
+    import trimesh
+
     if isinstance(loaded, trimesh.Trimesh):
         return loaded
     if isinstance(loaded, trimesh.Scene):
@@ -406,6 +412,8 @@ def read_mesh(path: PathLike) -> trimesh.Trimesh:
     applied. Vertex colours, if any, are in ``mesh.visual.vertex_colors``.
     Raises :class:`InputError` for every kind of bad input (see the module docstring).
     """
+    import trimesh
+
     source = pathlib.Path(path)
     if not source.exists():
         raise InputError(f"mesh file {source} does not exist")
@@ -470,6 +478,8 @@ def _export_mesh(
     ply_encoding: str = "binary",
 ) -> None:
     """Serialise ``mesh`` (positions, faces, vertex colours only) into ``handle``."""
+    import trimesh
+
     if file_type == "ply":
         data = trimesh.exchange.ply.export_ply(
             mesh, encoding=ply_encoding, vertex_normal=False, include_attributes=False
@@ -505,6 +515,8 @@ def write_mesh(
     unless ``force``, a missing folder, an empty mesh, NaN/inf vertices and faces
     out of range. Returns the written path.
     """
+    import trimesh
+
     target = check_output_path(path, force=force)
     if ply_encoding not in ("binary", "ascii"):
         raise InputError(f"ply_encoding: expected 'binary' or 'ascii', found {ply_encoding!r}")

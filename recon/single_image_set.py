@@ -19,7 +19,17 @@ from typing import Optional, Sequence
 
 from .errors import InputError
 
-__all__ = ["SetView", "list_views", "scan_names", "view_resolutions", "pose_name"]
+__all__ = ["SetView", "KINDS", "file_name", "list_views", "scan_names", "view_resolutions", "pose_name"]
+
+#: The per-size files of a view.
+KINDS = ("rgb", "mask", "normal_front", "normal_back", "depth", "camera")
+
+
+def file_name(kind: str, resolution: int) -> str:
+    """The name of a view's ``kind`` file at size ``resolution`` (one of :data:`KINDS`)."""
+    if kind not in KINDS:
+        raise ValueError(f"kind: expected one of {', '.join(KINDS)}, got {kind!r}")
+    return f"{kind}_{int(resolution)}{'.json' if kind == 'camera' else '.png'}"
 
 
 @dataclass(frozen=True)
@@ -39,9 +49,8 @@ class SetView:
         return self.view_dir.name
 
     def file(self, kind: str) -> Path:
-        """``kind``: rgb, mask, normal_front, normal_back, depth or camera."""
-        suffix = ".json" if kind == "camera" else ".png"
-        return self.view_dir / f"{kind}_{self.resolution}{suffix}"
+        """``kind``: one of :data:`KINDS`."""
+        return self.view_dir / file_name(kind, self.resolution)
 
     @property
     def image(self) -> Path:

@@ -263,3 +263,20 @@ def test_bad_input_shapes_are_named(tiny_config):
         net.encode(torch.zeros(1, 3, 32, 32))
     with pytest.raises(ValueError, match=r"expected shape \(B, N, 3\)"):
         net.query(net.encode(torch.zeros(1, 3, 64, 64)), torch.zeros(1, 5))
+
+
+def test_inference_settings_override_validate_and_round_trip():
+    from pifu.config import InferenceConfig, inference_from_dict
+
+    base = InferenceConfig(0.65, 0.05, 0.9, 0.2)
+    assert base.with_overrides() == base and base.with_overrides(level=None) == base
+    assert base.with_overrides(level=0.5).level == 0.5
+    off = base.with_overrides(depth_margin_m=float("inf"), silhouette_fill=0)
+    assert off.depth_margin_m is None and off.silhouette_fill is None and off.silhouette_fill_floor == 0.2
+    assert inference_from_dict(json.loads(json.dumps(dataclasses.asdict(base)))) == base
+    for bad, match in ((dict(level=1.0), "level"), (dict(depth_margin_m=-0.1), "depth_margin_m"),
+                       (dict(silhouette_fill=1.5), "silhouette_fill"), (dict(silhouette_fill_floor=1.0), "floor")):
+        with pytest.raises(InputError, match=match):
+            base.with_overrides(**bad)
+    with pytest.raises(InputError, match=r"unknown keys \['mirror_average'\]"):
+        inference_from_dict({**dataclasses.asdict(base), "mirror_average": True})

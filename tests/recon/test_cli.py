@@ -52,7 +52,7 @@ def test_verb_summaries_are_the_command_docstrings():
 
 @pytest.mark.parametrize("argv, forbidden", [
     (["--help"], ("torch", "trimesh", "pifu", "eval", "recon.extract")),
-    (["extract", "--help"], ("pifu", "eval", "pifu.model", "recon.render")),
+    (["extract", "--help"], ("torch", "trimesh", "pifu", "eval", "recon.render")),
     (["bench", "--help"], ("torch", "pifu", "eval")),
 ])
 def test_help_imports_only_what_the_verb_needs(argv, forbidden):
