@@ -21,15 +21,6 @@ def sphere(subdivisions: int = 3, radius: float = 1.0) -> trimesh.Trimesh:
     return trimesh.Trimesh(m.vertices, m.faces, process=False)
 
 
-def concat(*meshes: trimesh.Trimesh) -> trimesh.Trimesh:
-    vs, fs, n = [], [], 0
-    for m in meshes:
-        vs.append(np.asarray(m.vertices))
-        fs.append(np.asarray(m.faces) + n)
-        n += len(m.vertices)
-    return trimesh.Trimesh(np.concatenate(vs), np.concatenate(fs), process=False)
-
-
 # ----------------------------------------------------------------------------- references
 
 
@@ -175,7 +166,7 @@ def test_an_origin_keeps_float32_accuracy_far_from_zero():
 
 
 def test_components_of_two_disjoint_boxes_and_of_boxes_touching_at_a_corner():
-    two = concat(box(), box(center=(3.0, 0.0, 0.0)))
+    two = trimesh.util.concatenate(box(), box(center=(3.0, 0.0, 0.0)))
     labels = MeshQuery.from_trimesh(two).components()
     assert labels.dtype == np.int64
     np.testing.assert_array_equal(labels, [0] * 12 + [1] * 12)
