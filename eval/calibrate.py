@@ -18,7 +18,7 @@ settings fixed, then calibrate those on the exact masks with the chosen floor.
 from __future__ import annotations
 
 import statistics
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Optional
 
@@ -98,7 +98,8 @@ def run_calibrate(cmd: CalibrateConfig) -> int:
         for v in views:
             shape = read_image(v.image)[0].shape[:2]
             masks[v] = offset_mask(read_mask(v.mask, shape), cmd.mask_offset_px)
-    rows = []
+    rows, extract, metrics = [], ExtractConfig(resolution=cmd.resolution), EvalConfig(normal=False, iou=False,
+                                                                                      samples=20_000)
     for fill, floor in fills:
         for margin in margins:
             for level in cmd.levels:
@@ -106,23 +107,19 @@ def run_calibrate(cmd: CalibrateConfig) -> int:
                 setting.validate()
                 ch = []
                 for v in views:
-                    result = rec.digitize(v.image, masks.get(v, v.mask), v.load_camera(),
-                                          extract=ExtractConfig(resolution=cmd.resolution), colors=False,
-                                          **_overrides(setting))
-                    ch.append(evaluate_meshes(result.mesh, gts[v.scan],
-                                              EvalConfig(normal=False, iou=False, samples=20_000)).chamfer_cm)
-                rows.append({**_as_dict(setting), "chamfer_cm_mean": statistics.mean(ch), "chamfer_cm": ch})
+                    result = rec.digitize(v.image, masks.get(v, v.mask), v.load_camera(), extract=extract,
+                                          colors=False, **_overrides(setting))
+                    ch.append(evaluate_meshes(result.mesh, gts[v.scan], metrics).chamfer_cm)
+                rows.append({**asdict(setting), "chamfer_cm_mean": statistics.mean(ch), "chamfer_cm": ch})
                 print(f"{_describe(setting)}: Chamfer {statistics.mean(ch):.3f} cm over {len(ch)} views")
     best = min(rows, key=lambda row: row["chamfer_cm_mean"])
-    chosen = InferenceConfig(best["level"], best["depth_margin_m"], best["silhouette_fill"],
-                             best["silhouette_fill_floor"])
+    keys = [f.name for f in fields(InferenceConfig)]
+    chosen = InferenceConfig(**{k: best[k] for k in keys})
     calibration = {"scans": list(cmd.scans), "views": len(views), "resolution": cmd.resolution,
                    "image_resolution": cmd.image_resolution, "mask_offset_px": cmd.mask_offset_px,
-                   "chamfer_cm": [{k: r[k] for k in ("level", "depth_margin_m", "silhouette_fill",
-                                                     "silhouette_fill_floor")} | {"mean": r["chamfer_cm_mean"]}
-                                  for r in rows]}
+                   "chamfer_cm": [{**{k: r[k] for k in keys}, "mean": r["chamfer_cm_mean"]} for r in rows]}
     record = {"metrics_definition": DEFINITION_VERSION, "checkpoint": str(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT),
-              **{k: v for k, v in calibration.items() if k != "chamfer_cm"}, "rows": rows, "best": _as_dict(chosen)}
+              **{k: v for k, v in calibration.items() if k != "chamfer_cm"}, "rows": rows, "best": asdict(chosen)}
     write_json(record, cmd.output, force=cmd.force)
     print(f"best {_describe(chosen)} (Chamfer {best['chamfer_cm_mean']:.3f} cm); wrote {cmd.output}")
     if cmd.output_model is not None:
@@ -130,11 +127,6 @@ def run_calibrate(cmd: CalibrateConfig) -> int:
                    info={**rec.info, "calibration": calibration})
         print(f"wrote {cmd.output_model} with {_describe(chosen)}")
     return 0
-
-
-def _as_dict(s) -> dict:
-    return {"level": s.level, "depth_margin_m": s.depth_margin_m, "silhouette_fill": s.silhouette_fill,
-            "silhouette_fill_floor": s.silhouette_fill_floor}
 
 
 def _overrides(s) -> dict:

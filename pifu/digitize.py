@@ -43,7 +43,7 @@ grown masks together (``recon calibrate --mask-offset-px``).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -283,7 +283,7 @@ class Reconstructor:
     def encode(self, prepared: PreparedImage, inference: InferenceConfig | None = None) -> PifuField:
         """The occupancy field of one prepared image, in its camera frame."""
         img = prepared.image[None].to(self.device)
-        if self.device.type == "cpu" and self.config.encoder.channels >= 64:  # as in training (pifu.train)
+        if self.device.type == "cpu" and self.config.encoder.channels >= 64:  # as in training (pifu.training)
             img = img.contiguous(memory_format=torch.channels_last)
         return PifuField(self.model, self.model.encode(img), prepared.frame, inference or self.inference,
                          mask=prepared.mask)
@@ -309,9 +309,7 @@ class Reconstructor:
             "mask_source": loaded.mask_source,
             "segmentation": loaded.segmentation,
             "view_frame": frame.to_dict(),
-            "inference": {"level": inference.level, "depth_margin_m": inference.depth_margin_m,
-                          "silhouette_fill": inference.silhouette_fill,
-                          "silhouette_fill_floor": inference.silhouette_fill_floor},
+            "inference": asdict(inference),
             "fill": fld.fill_stats,
         }
         return MethodField(
@@ -337,6 +335,7 @@ class Reconstructor:
                             **overrides)
         return field_to_mesh(source, extract or ExtractConfig(resolution=256), post or PostConfig(keep_largest=True),
                              colors=colors)
+
 
 def _image_colours(prepared: PreparedImage, vertices: np.ndarray) -> np.ndarray:
     """RGBA uint8 per vertex: the input image's colour where the vertex projects (a
