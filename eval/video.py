@@ -9,14 +9,15 @@ same reader loads a real download)::
     DIR/Camera_B<c>/<frame>.jpg    RGB, one folder per camera (c from 1)
     DIR/mask/Camera_B<c>/<frame>.png   255 = subject
     DIR/vertices/<frame>.npy       posed body vertices (V, 3), world metres
-    DIR/params/<frame>.npy         {"Rh": (1, 3) axis-angle, "Th": (1, 3) m, "poses": (1, 3J), "shapes": (1, P)}
+    DIR/params/<frame>.npy         {"Rh": (1, 3) axis-angle, "Th": (1, 3) m, "anny_poses": (1, 3J), "anny_phenotype": (1, P)}
     DIR/scans/<frame>.ply          the clothed GT scan of the frame (world metres)
     DIR/flags/<frame>.json         cameras that miss part of the subject (also warned)
     DIR/splits.json                training and held-out camera indices, body model, conventions, flags
 
 ``vertices = canonical @ R(Rh)^T + Th`` as in Neural Body, where ``canonical`` is the
-body posed at the origin. The body model is anny (not SMPL): ``poses`` holds anny's
-bone rotations (axis-angle, in :data:`recon.body` order) and ``shapes`` its phenotype.
+body posed at the origin. The body model is anny (not SMPL): ``anny_poses`` holds
+anny's bone rotations (axis-angle, in :data:`recon.body` order) and ``anny_phenotype``
+its phenotype, under names no SMPL reader takes for its own ``poses`` / ``shapes``.
 A frame is complete once its ``params`` file exists (written last), so a resumed run
 redoes only unfinished frames; ``annots.npy`` is written when all frames are done.
 """
@@ -139,8 +140,8 @@ def _render_frame(out_dir: str, cfg: VideoConfig, frame: int) -> int:
     params = {
         "Rh": Rotation.from_matrix(R).as_rotvec()[None],
         "Th": Th[None],
-        "poses": poses[None],
-        "shapes": np.array([list(spec.phenotype.to_dict().values())]),
+        "anny_poses": poses[None],
+        "anny_phenotype": np.array([list(spec.phenotype.to_dict().values())]),
     }
     _atomic_save(out / "flags" / f"{frame}.json", lambda p: p.write_text(json.dumps(flags)))
     _atomic_save(out / "params" / f"{frame}.npy", lambda p: np.save(p, np.array(params, dtype=object), allow_pickle=True))
@@ -188,6 +189,8 @@ def write_video_set(out_dir: Path, cfg: VideoConfig, *, progress: bool = True, f
             "body_model": "anny",
             "config": dataclasses.asdict(cfg),
             "conventions": "world Y up, metres; vertices = canonical @ R(Rh)^T + Th; annots.npy T in millimetres",
+            "params": "Rh, Th as ZJU-MoCap; anny_poses (anny bone rotations, axis-angle, recon.body order) and "
+                      "anny_phenotype instead of SMPL's poses and shapes",
             "flagged": flagged,
         },
         out_dir / "splits.json",

@@ -47,7 +47,8 @@ def test_vertices_follow_rh_th_and_scans_fill_the_masks(video):
         canonical = (verts[f] - params["Th"][0]) @ R  # undo the global transform
         assert canonical[:, 1].min() == pytest.approx(0.0, abs=1e-4)  # feet on the ground at the origin
         assert abs(np.median(canonical[:, 0])) < 0.1 and abs(np.median(canonical[:, 2])) < 0.15
-        assert params["poses"].shape[0] == 1 and params["shapes"].shape == (1, 11)
+        assert params["anny_poses"].shape[0] == 1 and params["anny_phenotype"].shape == (1, 11)
+        assert "poses" not in params and "shapes" not in params  # no SMPL reader mistakes them for its own
         scan = read_mesh(out / "scans" / f"{f}.ply")
         for c, cam in enumerate(cams):
             mask = cv2.imread(str(out / "mask" / camera_folder(c) / f"{f:06d}.png"), cv2.IMREAD_GRAYSCALE) > 0

@@ -1,0 +1,65 @@
+"""Neural Body's network (neuralbody.model): the body frame, the encodings, and a
+forward/backward pass that reaches the vertex codes and the frame latents."""
+
+import numpy as np
+import pytest
+import torch
+
+from neuralbody.config import named_config
+from neuralbody.model import NeuralBody, positional_encoding, rotation_matrix, to_body_frame
+
+
+def _sphere_vertices(n=600, radius=0.3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    v = torch.randn(n, 3, generator=g)
+    return radius * v / v.norm(dim=1, keepdim=True)
+
+
+def test_rotation_and_body_frame_match_scipy():
+    from scipy.spatial.transform import Rotation
+
+    rv = np.array([0.3, -1.2, 0.5])
+    torch.testing.assert_close(rotation_matrix(torch.tensor(rv)), torch.tensor(Rotation.from_rotvec(rv).as_matrix()))
+    assert torch.equal(rotation_matrix(torch.zeros(3, dtype=torch.float64)), torch.eye(3, dtype=torch.float64))
+    Th = torch.tensor([1.0, 0.2, -3.0], dtype=torch.float64)
+    body = torch.randn(10, 3, dtype=torch.float64)
+    world = body @ rotation_matrix(torch.tensor(rv)).T + Th  # posed: x = R b + Th
+    torch.testing.assert_close(to_body_frame(world, torch.tensor(rv), Th), body)
+
+
+def test_positional_encoding_layout():
+    x = torch.tensor([[0.25, 0.5, 1.0]])
+    e = positional_encoding(x, 2)
+    assert e.shape == (1, 15)
+    torch.testing.assert_close(e[0, :3], x[0])
+    torch.testing.assert_close(e[0, 3:9], torch.sin(torch.tensor([1.0, 1.0, 1.0, 2.0, 2.0, 2.0]) * torch.pi * x[0].repeat(2)))
+    assert torch.equal(positional_encoding(x, 0), x)
+
+
+@pytest.mark.parametrize("name", ["cpu", "paper"])
+def test_forward_and_backward_reach_codes_and_latents(name):
+    torch.manual_seed(0)
+    cfg = named_config(name)
+    verts = _sphere_vertices()
+    net = NeuralBody(cfg, vertices=len(verts), frames=3)
+    volumes = net.encode(verts)
+    assert [v.voxel_size for v in volumes] == pytest.approx(list(cfg.stage_voxel_sizes))
+    assert [v.features.shape[1] for v in volumes] == list(cfg.stage_channels)
+    assert len(volumes[-1].coords) < len(volumes[0].coords)  # coarser stages hold fewer sites
+    pts = _sphere_vertices(200, radius=0.28, seed=1)
+    dirs = torch.nn.functional.normalize(torch.randn(200, 3), dim=1)
+    sigma, rgb = net(volumes, pts, dirs, frame=1)
+    assert sigma.shape == (200,) and rgb.shape == (200, 3) and (sigma >= 0).all() and ((rgb > 0) & (rgb < 1)).all()
+    torch.testing.assert_close(net.density(volumes, pts), sigma)
+    (sigma.sum() + rgb.sum()).backward()
+    assert net.codes.weight.grad.abs().sum() > 0
+    grads = net.frame_latents.weight.grad
+    assert grads[1].abs().sum() > 0 and grads[0].abs().sum() == 0 and grads[2].abs().sum() == 0
+    with pytest.raises(ValueError, match=r"vertices: expected shape \(600, 3\)"):
+        net.encode(verts[:10])
+
+
+def test_the_cpu_config_is_much_smaller_than_the_paper_one():
+    count = lambda cfg: sum(p.numel() for p in NeuralBody(cfg, 1000, 10).parameters())  # noqa: E731
+    assert count(named_config("cpu")) * 5 < count(named_config("paper"))
+    assert named_config("paper").feature_dim == 352  # Neural Body's 32 + 64 + 128 + 128
