@@ -5,9 +5,13 @@ convolution and trilinear lookup, checked against dense ``conv3d`` and
 ``grid_sample``), :mod:`neuralbody.render` (ray-box intersection, stratified samples,
 alpha compositing), :mod:`neuralbody.model` with :mod:`neuralbody.config` (structured
 latent codes on the body's vertices, the sparse CNN, density and colour decoders;
-configs ``paper`` and ``cpu``). The video reader is :mod:`recon.video_set`. Training
-on :mod:`recon.train`, the per-frame density field for the shared pipeline and the
-``recon video`` commands come next; until then the method is not in
+configs ``paper`` and ``cpu``), :mod:`neuralbody.data` (training rays from a video
+read by :mod:`recon.video_set`), :mod:`neuralbody.training` (the task on
+:mod:`recon.train`: ``python -m neuralbody.training VIDEO -o RUN``; under
+``torchrun``, DDP), :mod:`neuralbody.field` (the band around the body where samples
+are evaluated; the per-frame density field), :mod:`neuralbody.checkpoint`. Level
+calibration, meshing through the shared pipeline, novel views, the ``recon video``
+commands and the benchmark come next; until then the method is not in
 :mod:`recon.methods`' registry.
 """
 

@@ -138,10 +138,17 @@ class NeuralBody(nn.Module):
         """σ (P,) ≥ 0 per metre at body-frame points (P, 3)."""
         return F.relu(self.density_out(self.trunk(self.features(volumes, points)))[:, 0])
 
-    def forward(self, volumes: list[SparseVolume], points: torch.Tensor, view_dirs: torch.Tensor,
+    def forward(self, vertices_body: torch.Tensor, points: torch.Tensor, view_dirs: torch.Tensor,
                 frame: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(σ (P,), rgb (P, 3)) at body-frame points (P, 3) seen along unit body-frame
-        directions (P, 3), in video frame ``frame``."""
+        directions (P, 3), in video frame ``frame`` whose posed vertices are
+        ``vertices_body`` (V, 3): :meth:`encode` then :meth:`decode` (one call, so that
+        DDP sees the whole computation)."""
+        return self.decode(self.encode(vertices_body), points, view_dirs, frame)
+
+    def decode(self, volumes: list[SparseVolume], points: torch.Tensor, view_dirs: torch.Tensor,
+               frame: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(σ (P,), rgb (P, 3)) from a frame's encoded volumes."""
         h = self.trunk(self.features(volumes, points))
         sigma = F.relu(self.density_out(h)[:, 0])
         latent = self.frame_latents.weight[frame][None].expand(len(points), -1)

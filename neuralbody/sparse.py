@@ -85,6 +85,7 @@ class SparseVolume:
         self.keys = voxel_keys(self.coords)
         if len(self.keys) > 1 and not bool((self.keys[1:] > self.keys[:-1]).all()):
             raise ValueError("coords: expected unique voxels sorted by voxel_keys (use SparseVolume.from_points)")
+        self.rules: dict = {}  # stride -> rule book (see SparseConv3d), shared by volumes of the same sites
 
     @classmethod
     def from_points(cls, points: torch.Tensor, features: torch.Tensor, voxel_size: float,
@@ -107,7 +108,13 @@ class SparseVolume:
         return cls(coords[first], summed / count[:, None], float(voxel_size), tuple(float(v) for v in origin))
 
     def with_features(self, features: torch.Tensor) -> "SparseVolume":
-        return SparseVolume(self.coords, features, self.voxel_size, self.origin)
+        """The same sites (and their cached rule books) with other features."""
+        out = SparseVolume.__new__(SparseVolume)
+        out.coords, out.features, out.voxel_size, out.origin = self.coords, features, self.voxel_size, self.origin
+        if features.ndim != 2 or features.shape[0] != len(self.coords):
+            raise ValueError(f"features: expected shape ({len(self.coords)}, C), got {tuple(features.shape)}")
+        out.keys, out.rules = self.keys, self.rules
+        return out
 
     def dense(self, lo: torch.Tensor, shape: tuple[int, int, int]) -> torch.Tensor:
         """The features as a dense (C, X, Y, Z) grid whose voxel (0, 0, 0) is ``lo`` (3,)
@@ -120,18 +127,18 @@ class SparseVolume:
         return out
 
 
-def neighbour_pairs(in_keys: torch.Tensor, out_coords: torch.Tensor, stride: int) -> list[tuple[torch.Tensor,
-                                                                                                torch.Tensor]]:
+def neighbour_pairs(in_keys: torch.Tensor, out_coords: torch.Tensor, stride: int
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The rule book of a 3×3×3 convolution (padding 1) from the input sites whose
-    sorted keys are ``in_keys`` (N,) to ``out_coords`` (M, 3) at ``stride``: for each tap
-    ``k`` of :data:`KERNEL_OFFSETS`, ``(inputs, outputs)`` index pairs such that output
-    site ``o`` reads input site ``stride * o + offset_k`` (conv3d's correspondence)."""
-    pairs = []
-    for offset in KERNEL_OFFSETS:
-        idx = lookup(in_keys, voxel_keys(out_coords * stride + offset))
-        hit = idx >= 0
-        pairs.append((idx[hit], torch.nonzero(hit)[:, 0]))
-    return pairs
+    sorted keys are ``in_keys`` (N,) to ``out_coords`` (M, 3) at ``stride``: ``(src,
+    tap, dst)`` such that output site ``dst`` reads input site ``src`` through tap
+    ``tap`` of :data:`KERNEL_OFFSETS`, i.e. ``src = stride * dst + offset[tap]``
+    (conv3d's correspondence). All 27 taps are looked up in one search."""
+    wanted = (out_coords[None] * stride + KERNEL_OFFSETS[:, None].to(out_coords.device)).reshape(-1, 3)
+    idx = lookup(in_keys, voxel_keys(wanted))
+    hit = torch.nonzero(idx >= 0)[:, 0]
+    m = len(out_coords)
+    return idx[hit], torch.div(hit, m, rounding_mode="floor"), hit % m
 
 
 def _strided_sites(coords: torch.Tensor, stride: int) -> torch.Tensor:
@@ -160,25 +167,33 @@ class SparseConv3d(nn.Module):
         self.bias = nn.Parameter(torch.zeros(out_channels)) if bias else None
         nn.init.kaiming_uniform_(self.weight, a=5 ** 0.5)  # conv3d's default
 
+    def rule_book(self, volume: SparseVolume) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(out_coords, src, tap, dst)``: every (input, tap, output) triple of this
+        convolution on the volume's sites, built once per site set and stride (a run of
+        submanifold convolutions shares one)."""
+        if self.stride not in volume.rules:
+            out_coords = volume.coords if self.stride == 1 else _strided_sites(volume.coords, self.stride)
+            volume.rules[self.stride] = (out_coords, *neighbour_pairs(volume.keys, out_coords, self.stride))
+        return volume.rules[self.stride]
+
     def forward(self, volume: SparseVolume) -> SparseVolume:
         feats = volume.features
-        if feats.shape[1] != self.weight.shape[1]:
-            raise ValueError(f"features: expected {self.weight.shape[1]} channels, got {feats.shape[1]}")
-        if self.stride == 1:
-            out_coords = volume.coords
-        else:
-            out_coords = _strided_sites(volume.coords, self.stride)
-        taps = self.weight.permute(2, 3, 4, 1, 0).reshape(27, self.weight.shape[1], self.weight.shape[0])
-        out = feats.new_zeros(len(out_coords), self.weight.shape[0])
-        for k, (src, dst) in enumerate(neighbour_pairs(volume.keys, out_coords, self.stride)):
-            if len(src):
-                out = out.index_add(0, dst, feats[src] @ taps[k])
+        c_in, c_out = self.weight.shape[1], self.weight.shape[0]
+        if feats.shape[1] != c_in:
+            raise ValueError(f"features: expected {c_in} channels, got {feats.shape[1]}")
+        out_coords, src, tap, dst = self.rule_book(volume)
+        # every input through all 27 taps in one product, then each triple's row gathered
+        # and summed into its output (one pass, no per-tap copies of the output)
+        taps = self.weight.permute(1, 2, 3, 4, 0).reshape(c_in, 27 * c_out)
+        through = (feats @ taps).reshape(len(feats) * 27, c_out)
+        # index_select, whose backward is an index_add (advanced indexing's is a much slower index_put)
+        out = feats.new_zeros(len(out_coords), c_out).index_add_(0, dst, through.index_select(0, src * 27 + tap))
         if self.bias is not None:
             out = out + self.bias
-        origin = volume.origin
-        if self.stride == 2:  # coarse voxel o is centred on fine voxel 2o
-            origin = tuple(o - 0.5 * volume.voxel_size for o in origin)
-        return SparseVolume(out_coords, out, volume.voxel_size * self.stride, origin)
+        if self.stride == 1:  # the same sites: the rule book carries on to the next layer
+            return volume.with_features(out)
+        # coarse voxel o is centred on fine voxel 2o
+        return SparseVolume(out_coords, out, volume.voxel_size * 2, tuple(o - 0.5 * volume.voxel_size for o in volume.origin))
 
 
 def sample(volume: SparseVolume, points: torch.Tensor) -> torch.Tensor:
@@ -193,11 +208,15 @@ def sample(volume: SparseVolume, points: torch.Tensor) -> torch.Tensor:
     base = torch.floor(u)
     frac = (u - base).to(volume.features.dtype)
     base = base.to(torch.int64)
-    out = volume.features.new_zeros(len(points), volume.features.shape[1])
+    rows, cols, weights = [], [], []
     for corner in ((0, 0, 0), (0, 0, 1), (0, 1, 0), (0, 1, 1), (1, 0, 0), (1, 0, 1), (1, 1, 0), (1, 1, 1)):
         c = torch.tensor(corner, device=points.device)
         w = torch.where(c.bool(), frac, 1 - frac).prod(1)
         idx = lookup(volume.keys, voxel_keys(base + c))
-        hit = idx >= 0
-        out = out.index_add(0, torch.nonzero(hit)[:, 0], volume.features[idx[hit]] * w[hit, None])
-    return out
+        hit = torch.nonzero(idx >= 0)[:, 0]
+        rows.append(hit)
+        cols.append(idx[hit])
+        weights.append(w[hit])
+    rows, cols, weights = torch.cat(rows), torch.cat(cols), torch.cat(weights)
+    out = volume.features.new_zeros(len(points), volume.features.shape[1])
+    return out.index_add_(0, rows, volume.features.index_select(0, cols) * weights[:, None])

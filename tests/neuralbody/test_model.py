@@ -48,7 +48,9 @@ def test_forward_and_backward_reach_codes_and_latents(name):
     assert len(volumes[-1].coords) < len(volumes[0].coords)  # coarser stages hold fewer sites
     pts = _sphere_vertices(200, radius=0.28, seed=1)
     dirs = torch.nn.functional.normalize(torch.randn(200, 3), dim=1)
-    sigma, rgb = net(volumes, pts, dirs, frame=1)
+    sigma, rgb = net.decode(volumes, pts, dirs, frame=1)
+    s2, rgb2 = net(verts, pts, dirs, frame=1)  # encode + decode in one call
+    torch.testing.assert_close(s2, sigma) and torch.testing.assert_close(rgb2, rgb)
     assert sigma.shape == (200,) and rgb.shape == (200, 3) and (sigma >= 0).all() and ((rgb > 0) & (rgb < 1)).all()
     torch.testing.assert_close(net.density(volumes, pts), sigma)
     (sigma.sum() + rgb.sum()).backward()

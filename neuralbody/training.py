@@ -1,0 +1,198 @@
+"""Training Neural Body on one subject's multi-view video, on the shared trainer.
+
+``recon train neuralbody VIDEO -o RUN``: every step takes one frame (rays from all of
+its training views; the sparse CNN runs once for it), samples each ray between its
+entry and exit of the body's box, evaluates only the samples within ``band_m`` of the
+posed body (:class:`neuralbody.field.BodyBand`; the rest are empty), composites them
+over a black background and fits the masked image (colour MSE) and the mask (opacity
+MSE, ``--mask-loss-weight``). Loop, run folder, resume and DDP are :mod:`recon.train`'s.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal, Optional
+
+import torch
+
+from recon.errors import InputError
+from recon.train.config import TrainerConfig
+
+from .data import RayConfig
+
+__all__ = ["TrainConfig", "NeuralBodyTask", "train", "render_rays", "main"]
+
+
+@dataclass
+class TrainConfig:
+    """Train a Neural Body model on a multi-view video (ZJU-MoCap layout)."""
+
+    data: Path = field(metadata={"help": "the video (ZJU-MoCap layout, e.g. recon synth video)", "positional": True,
+                                 "metavar": "VIDEO"})
+    trainer: TrainerConfig = field(metadata={"group": "run"})
+    config: Literal["cpu", "paper"] = field(default="cpu", metadata={"help": "named model config"})
+    frames: tuple[int, ...] = field(default=(), metadata={"help": "frames to train on (default: every frame)"})
+    views: tuple[int, ...] = field(
+        default=(), metadata={"help": "training cameras (default: splits.json's train_views, else every camera)"})
+    samples_per_ray: int = field(default=64, metadata={"help": "stratified samples per ray inside the body's box"})
+    band_m: float = field(default=0.1, metadata={"help": "evaluate only samples within this distance (m) of the body"})
+    lr: float = field(default=5e-4, metadata={"help": "Adam learning rate"})
+    lr_final_fraction: float = field(
+        default=0.1, metadata={"help": "the rate decays exponentially to this fraction of --lr over the run"})
+    mask_loss_weight: float = field(default=0.1, metadata={"help": "weight of the opacity-vs-mask MSE"})
+    rays: RayConfig = field(default_factory=RayConfig, metadata={"group": "rays"})
+
+    def validate(self) -> None:
+        self.trainer.validate()
+        if self.samples_per_ray < 2 or not self.band_m > 0 or not self.lr > 0 or not 0 < self.lr_final_fraction <= 1:
+            raise InputError(f"samples_per_ray >= 2, band_m > 0, lr > 0 and lr_final_fraction in (0, 1]: got "
+                             f"{self.samples_per_ray}, {self.band_m}, {self.lr}, {self.lr_final_fraction}")
+        if not self.mask_loss_weight >= 0:
+            raise InputError(f"mask_loss_weight: expected a weight >= 0, got {self.mask_loss_weight}")
+        self.rays.validate()
+
+    def main(self) -> int:
+        train(self)
+        return 0
+
+
+def _views(cfg: TrainConfig, root: Path) -> Optional[list[int]]:
+    if cfg.views:
+        return list(cfg.views)
+    splits = root / "splits.json"
+    if splits.is_file():
+        try:
+            return [int(v) for v in json.loads(splits.read_text(encoding="utf-8"))["train_views"]]
+        except (ValueError, KeyError, TypeError) as e:
+            raise InputError(f"{splits}: expected a JSON record with train_views ({e})") from None
+    return None
+
+
+def render_rays(model, batch: dict, samples: int, band_m: float, *, stratified: bool, generator=None):
+    """Render a batch's rays for its frame: ``(Composite, evaluated share)``. Samples
+    outside the band around the body are empty and skip the network."""
+    from .field import BodyBand
+    from .model import rotation_matrix
+    from .render import composite, sample_depths
+
+    o, d, near, far = batch["origins"], batch["directions"], batch["near"], batch["far"]
+    R = rotation_matrix(batch["Rh"])
+    verts_body = (batch["vertices"] - batch["Th"]) @ R
+    t = sample_depths(near, far, samples, stratified=stratified, generator=generator)
+    pts = ((o[:, None, :] + t[..., None] * d[:, None, :]).reshape(-1, 3) - batch["Th"]) @ R
+    dirs = (d @ R)[:, None, :].expand(-1, samples, -1).reshape(-1, 3)
+    keep = BodyBand(verts_body, band_m).contains(pts)
+    sigma = pts.new_zeros(len(pts))
+    rgb = pts.new_zeros(len(pts), 3)
+    if keep.any():
+        s_in, c_in = model(verts_body, pts[keep], dirs[keep], int(batch["frame"]))
+        sigma = sigma.index_put((torch.nonzero(keep)[:, 0],), s_in.to(sigma.dtype))
+        rgb = rgb.index_put((torch.nonzero(keep)[:, 0],), c_in.to(rgb.dtype))
+    out = composite(sigma.reshape(t.shape), rgb.reshape(*t.shape, 3), t, far)
+    return out, float(keep.float().mean())
+
+
+class NeuralBodyTask:
+    """Neural Body's part of a training run (:class:`recon.train.TrainTask`)."""
+
+    resume_exempt = frozenset({"data"})
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        from recon.video_set import read_video_set
+
+        cfg.validate()
+        self.cfg = cfg
+        from .config import named_config
+
+        self.model_cfg = named_config(cfg.config)
+        root = Path(cfg.data)
+        self.video = read_video_set(root, list(cfg.frames) or None, _views(cfg, root))
+        self.vertex_count = len(self.video.vertices(self.video.frames[0]))
+
+    def config_record(self) -> dict:
+        rec = {k: v for k, v in asdict(self.cfg).items() if k != "trainer"}
+        return {**rec, "model": asdict(self.model_cfg), "video_frames": self.video.frames,
+                "video_views": self.video.views, "vertices": self.vertex_count}
+
+    def build_model(self):
+        from .model import NeuralBody
+
+        return NeuralBody(self.model_cfg, self.vertex_count, len(self.video.frames))
+
+    def build_optimizer(self, model):
+        return torch.optim.Adam(model.parameters(), lr=self.cfg.lr)
+
+    def learning_rate(self, step: int) -> float:
+        return self.cfg.lr * self.cfg.lr_final_fraction ** (step / self.cfg.trainer.steps)
+
+    def dataset(self):
+        from .data import VideoRays
+
+        if not hasattr(self, "_rays"):
+            self._rays = VideoRays(self.video, self.cfg.rays, seed=self.cfg.trainer.seed)
+        return self._rays
+
+    def collate(self, items: list[dict]) -> list[dict]:
+        return items  # frames differ in their ray counts: each is rendered on its own
+
+    def loss(self, model, batch: list[dict], device) -> tuple[torch.Tensor, dict[str, float]]:
+        """The mean over the step's frames (``--batch-size`` frames a step) of colour MSE
+        plus the weighted opacity-vs-mask MSE."""
+        total, parts = 0.0, {"colour_mse": 0.0, "mask_mse": 0.0, "evaluated_share": 0.0}
+        for item in batch:
+            item = {k: v.to(device) if torch.is_tensor(v) else v for k, v in item.items()}
+            out, share = render_rays(model, item, self.cfg.samples_per_ray, self.cfg.band_m, stratified=True)
+            colour = torch.mean((out.rgb.float() - item["rgb"]) ** 2)
+            mask = torch.mean((out.opacity.float() - item["mask"]) ** 2)
+            total = total + (colour + self.cfg.mask_loss_weight * mask) / len(batch)
+            for k, v in (("colour_mse", colour), ("mask_mse", mask), ("evaluated_share", share)):
+                parts[k] += float(v.detach() if torch.is_tensor(v) else v) / len(batch)
+        return total, parts
+
+    @torch.no_grad()
+    def validate(self, model, device) -> dict[str, float]:
+        """PSNR and opacity error of fixed rays (frame 0's item at epoch 0), deterministic samples."""
+        batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in self.dataset().item(0, 0).items()}
+        out, share = render_rays(model, batch, self.cfg.samples_per_ray, self.cfg.band_m, stratified=False)
+        mse = float(torch.mean((out.rgb.float() - batch["rgb"]) ** 2))
+        return {"psnr": -10 * math.log10(max(mse, 1e-12)),
+                "mask_mse": float(torch.mean((out.opacity.float() - batch["mask"]) ** 2)), "evaluated_share": share}
+
+    def save_model(self, path: Path, model, info: dict) -> None:
+        from .checkpoint import save_model
+
+        save_model(path, model, self.model_cfg, vertices=self.vertex_count, frames=len(self.video.frames),
+                   info={**info, "video": str(self.cfg.data), "video_frames": self.video.frames,
+                         "band_m": self.cfg.band_m})
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Run (or resume) training; returns the last validation scores."""
+    from recon.train import train as run
+
+    return run(NeuralBodyTask(cfg), cfg.trainer)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m neuralbody.training`` (what ``torchrun`` launches)."""
+    import argparse
+
+    from recon.cliargs import add_dataclass_arguments, dataclass_from_args
+    from recon.errors import ReconError
+
+    parser = argparse.ArgumentParser(prog="neuralbody.training", description=TrainConfig.__doc__)
+    add_dataclass_arguments(parser, TrainConfig)
+    try:
+        train(dataclass_from_args(TrainConfig, parser.parse_args(argv)))
+    except ReconError as e:
+        print(f"neuralbody.training: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
