@@ -76,8 +76,6 @@ def offset_mask(mask, pixels: int):
 def bench_mask(item: dict, source: str, offset_px: int):
     """``(mask, iou)``: the (H, W) bool mask a view is digitized with (its GT mask, or
     GrabCut on its image; then offset) and its IoU with the GT mask."""
-    import numpy as np
-
     from recon.image import read_image, read_mask
     from recon.segment import grabcut_mask
 

@@ -178,20 +178,10 @@ def train(cfg: TrainConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m neuralbody.training`` (what ``torchrun`` launches)."""
-    import argparse
+    """``python -m neuralbody.training`` (what ``torchrun`` launches): one flag per field of :class:`TrainConfig`."""
+    from recon.train.launch import main_of
 
-    from recon.cliargs import add_dataclass_arguments, dataclass_from_args
-    from recon.errors import ReconError
-
-    parser = argparse.ArgumentParser(prog="neuralbody.training", description=TrainConfig.__doc__)
-    add_dataclass_arguments(parser, TrainConfig)
-    try:
-        train(dataclass_from_args(TrainConfig, parser.parse_args(argv)))
-    except ReconError as e:
-        print(f"neuralbody.training: error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    return main_of(TrainConfig, train, "neuralbody.training", argv)
 
 
 if __name__ == "__main__":

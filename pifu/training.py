@@ -17,7 +17,6 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -259,19 +258,9 @@ def train(cfg: TrainConfig) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m pifu.training`` (what ``torchrun`` launches): the flags of ``recon train pifu``."""
-    import argparse
+    from recon.train.launch import main_of
 
-    from recon.cliargs import add_dataclass_arguments, dataclass_from_args
-    from recon.errors import ReconError
-
-    parser = argparse.ArgumentParser(prog="pifu.training", description=TrainConfig.__doc__)
-    add_dataclass_arguments(parser, TrainConfig)
-    try:
-        train(dataclass_from_args(TrainConfig, parser.parse_args(argv)))
-    except ReconError as e:
-        print(f"pifu.training: error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    return main_of(TrainConfig, train, "pifu.training", argv)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,6 @@
 and the shipped checkpoint on the shipped example."""
 
 import json
-import warnings
 from pathlib import Path
 
 import cv2
@@ -11,7 +10,7 @@ import pytest
 
 from pifu.checkpoint import save_model
 from pifu.config import InferenceConfig
-from pifu.digitize import Reconstructor, prepare_image
+from pifu.digitize import prepare_image
 from recon.image import load_subject
 from pifu.model import build_model
 from recon.camera import load_camera

@@ -2,7 +2,6 @@
 (not by recon synth video): cameras in metres, masks 0/1, frame numbers from image
 names, undistortion, and every bad input named."""
 
-import dataclasses
 
 import cv2
 import numpy as np
@@ -58,7 +57,7 @@ def test_a_small_video_reads_back(tmp_path):
 
 def test_mask_cihp_and_undistortion(tmp_path):
     D = np.array([-0.2, 0.05, 0.0, 0.0, 0.0])
-    cams = _video(tmp_path, mask_dir="mask_cihp", D=D)
+    _video(tmp_path, mask_dir="mask_cihp", D=D)
     video = read_video_set(tmp_path)
     assert video.mask_dir.name == "mask_cihp"
     raw = video.image(0, 0, undistort=False)
