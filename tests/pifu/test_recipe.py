@@ -51,6 +51,10 @@ def test_first_stage_runs_a_few_steps_and_finished_steps_are_skipped(tiny_set, t
     capsys.readouterr()
     assert main(args) == 0
     assert "stage1: done already" in capsys.readouterr().out
+    # a training step interrupted after its checkpoint (no done marker yet) continues with --resume
+    (run / ".recipe_done.json").unlink()
+    assert main(args) == 0
+    assert "--resume" in capsys.readouterr().out and (run / ".recipe_done.json").is_file()
     assert main(["recipe", "pifu-small", "-o", str(work), "--only", "stage9"]) == 2
     assert "not steps of pifu-small" in capsys.readouterr().err
 
