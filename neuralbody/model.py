@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .config import NeuralBodyConfig
-from .sparse import SparseConv3d, SparseVolume, sample
+from .sparse import SparseConv3d, SparseVolume, VoxelPooling, sample
 
 __all__ = ["SparseBlock", "LatentDiffusion", "NeuralBody", "positional_encoding", "to_body_frame", "rotation_matrix"]
 
@@ -104,6 +104,7 @@ class NeuralBody(nn.Module):
         if vertices < 1 or frames < 1:
             raise ValueError(f"vertices and frames: expected positive counts, got {vertices} and {frames}")
         self.cfg = cfg
+        self._sites: dict[int, VoxelPooling] = {}  # per frame, see encode
         self.codes = nn.Embedding(vertices, cfg.code_dim)
         self.frame_latents = nn.Embedding(frames, cfg.frame_latent_dim)
         self.diffusion = LatentDiffusion(cfg)
@@ -121,14 +122,20 @@ class NeuralBody(nn.Module):
         self.colour_view = nn.Linear(c0 + view_dim + pos_dim, c1)
         self.colour_out = nn.Linear(c1, 3)
 
-    def encode(self, vertices_body: torch.Tensor) -> list[SparseVolume]:
-        """The stage volumes of one frame from its posed vertices (V, 3) in the body frame."""
+    def encode(self, vertices_body: torch.Tensor, frame: int | None = None) -> list[SparseVolume]:
+        """The stage volumes of one frame from its posed vertices (V, 3) in the body frame.
+        With ``frame``, the frame's voxel sites and rule books are built once and kept
+        (a frame's vertices do not move; only the codes train): pass it only for
+        vertices that are the same every time."""
         if vertices_body.shape != (self.codes.num_embeddings, 3):
             raise ValueError(f"vertices: expected shape ({self.codes.num_embeddings}, 3) (the model's vertex count), "
                              f"got {tuple(vertices_body.shape)}")
-        volume = SparseVolume.from_points(vertices_body.to(self.codes.weight.dtype), self.codes.weight,
-                                          self.cfg.voxel_size_m)
-        return self.diffusion(volume)
+        pooling = self._sites.get(frame) if frame is not None else None
+        if pooling is None:
+            pooling = VoxelPooling(vertices_body.to(self.codes.weight.dtype), self.cfg.voxel_size_m)
+            if frame is not None:
+                self._sites[frame] = pooling
+        return self.diffusion(pooling.pool(self.codes.weight))
 
     def features(self, volumes: list[SparseVolume], points: torch.Tensor) -> torch.Tensor:
         """(P, feature_dim): every stage volume sampled at body-frame points (P, 3)."""
@@ -144,7 +151,7 @@ class NeuralBody(nn.Module):
         directions (P, 3), in video frame ``frame`` whose posed vertices are
         ``vertices_body`` (V, 3): :meth:`encode` then :meth:`decode` (one call, so that
         DDP sees the whole computation)."""
-        return self.decode(self.encode(vertices_body), points, view_dirs, frame)
+        return self.decode(self.encode(vertices_body, frame), points, view_dirs, frame)
 
     def decode(self, volumes: list[SparseVolume], points: torch.Tensor, view_dirs: torch.Tensor,
                frame: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-__all__ = ["SparseVolume", "SparseConv3d", "neighbour_pairs", "sample", "voxel_keys", "lookup", "KERNEL_OFFSETS"]
+__all__ = ["SparseVolume", "VoxelPooling", "SparseConv3d", "neighbour_pairs", "sample", "voxel_keys", "lookup", "KERNEL_OFFSETS"]
 
 #: The 27 taps of a 3×3×3 kernel, (dx, dy, dz) in -1..1, in ``conv3d`` weight order
 #: (``weight[:, :, dx + 1, dy + 1, dz + 1]`` with the volume's axes as (x, y, z)).
@@ -85,7 +85,8 @@ class SparseVolume:
         self.keys = voxel_keys(self.coords)
         if len(self.keys) > 1 and not bool((self.keys[1:] > self.keys[:-1]).all()):
             raise ValueError("coords: expected unique voxels sorted by voxel_keys (use SparseVolume.from_points)")
-        self.rules: dict = {}  # stride -> rule book (see SparseConv3d), shared by volumes of the same sites
+        # rule books by stride, and the coarser sites (see SparseConv3d), shared by volumes of the same sites
+        self.rules: dict = {}
 
     @classmethod
     def from_points(cls, points: torch.Tensor, features: torch.Tensor, voxel_size: float,
@@ -95,17 +96,7 @@ class SparseVolume:
         if points.ndim != 2 or points.shape[1] != 3 or features.shape[0] != points.shape[0]:
             raise ValueError(f"points (N, 3) and features (N, C): got {tuple(points.shape)} and "
                              f"{tuple(features.shape)}")
-        o = torch.as_tensor(origin, dtype=points.dtype, device=points.device)
-        coords = torch.floor((points - o) / voxel_size).to(torch.int64)
-        keys = voxel_keys(coords)
-        unique, inverse = torch.unique(keys, sorted=True, return_inverse=True)
-        count = torch.zeros(len(unique), dtype=features.dtype, device=features.device).index_add_(
-            0, inverse, torch.ones_like(inverse, dtype=features.dtype))
-        summed = torch.zeros(len(unique), features.shape[1], dtype=features.dtype, device=features.device)
-        summed = summed.index_add(0, inverse, features)
-        first = torch.zeros(len(unique), dtype=torch.int64, device=keys.device).scatter_(
-            0, inverse, torch.arange(len(keys), device=keys.device))  # any one point of each voxel
-        return cls(coords[first], summed / count[:, None], float(voxel_size), tuple(float(v) for v in origin))
+        return VoxelPooling(points, voxel_size, origin).pool(features)
 
     def with_features(self, features: torch.Tensor) -> "SparseVolume":
         """The same sites (and their cached rule books) with other features."""
@@ -125,6 +116,34 @@ class SparseVolume:
         c = c[inside]
         out[:, c[:, 0], c[:, 1], c[:, 2]] = self.features[inside].T
         return out
+
+
+class VoxelPooling:
+    """The voxels of a fixed point set (N, 3), and the mean of per-point features over
+    each: :meth:`pool` gives a :class:`SparseVolume` on the same sites (and therefore the
+    same cached rule books) every time, for points that do not move (one video frame's
+    vertices) while their features (the latent codes) train."""
+
+    def __init__(self, points: torch.Tensor, voxel_size: float, origin=(0.0, 0.0, 0.0)) -> None:
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError(f"points: expected shape (N, 3), got {tuple(points.shape)}")
+        o = torch.as_tensor(origin, dtype=points.dtype, device=points.device)
+        coords = torch.floor((points.detach() - o) / voxel_size).to(torch.int64)
+        keys = voxel_keys(coords)
+        unique, self.inverse = torch.unique(keys, sorted=True, return_inverse=True)
+        self.count = torch.zeros(len(unique), device=points.device).index_add_(
+            0, self.inverse, torch.ones(len(keys), device=points.device))
+        first = torch.zeros(len(unique), dtype=torch.int64, device=keys.device).scatter_(
+            0, self.inverse, torch.arange(len(keys), device=keys.device))  # any one point of each voxel
+        self.sites = SparseVolume(coords[first], torch.zeros(len(unique), 0, device=points.device), float(voxel_size),
+                                  tuple(float(v) for v in origin))
+
+    def pool(self, features: torch.Tensor) -> SparseVolume:
+        """Per-point features (N, C) averaged per voxel, on :attr:`sites`."""
+        if features.ndim != 2 or features.shape[0] != len(self.inverse):
+            raise ValueError(f"features: expected shape ({len(self.inverse)}, C), got {tuple(features.shape)}")
+        summed = features.new_zeros(len(self.count), features.shape[1]).index_add(0, self.inverse, features)
+        return self.sites.with_features(summed / self.count.to(features.dtype)[:, None])
 
 
 def neighbour_pairs(in_keys: torch.Tensor, out_coords: torch.Tensor, stride: int
@@ -192,8 +211,11 @@ class SparseConv3d(nn.Module):
             out = out + self.bias
         if self.stride == 1:  # the same sites: the rule book carries on to the next layer
             return volume.with_features(out)
-        # coarse voxel o is centred on fine voxel 2o
-        return SparseVolume(out_coords, out, volume.voxel_size * 2, tuple(o - 0.5 * volume.voxel_size for o in volume.origin))
+        if "coarse" not in volume.rules:  # the coarser sites, kept with the rule book (and theirs with them)
+            # coarse voxel o is centred on fine voxel 2o
+            volume.rules["coarse"] = SparseVolume(out_coords, out.detach()[:, :0], volume.voxel_size * 2,
+                                                  tuple(o - 0.5 * volume.voxel_size for o in volume.origin))
+        return volume.rules["coarse"].with_features(out)
 
 
 def sample(volume: SparseVolume, points: torch.Tensor) -> torch.Tensor:

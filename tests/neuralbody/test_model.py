@@ -65,3 +65,17 @@ def test_the_cpu_config_is_much_smaller_than_the_paper_one():
     count = lambda cfg: sum(p.numel() for p in NeuralBody(cfg, 1000, 10).parameters())  # noqa: E731
     assert count(named_config("cpu")) * 5 < count(named_config("paper"))
     assert named_config("paper").feature_dim == 352  # Neural Body's 32 + 64 + 128 + 128
+
+
+def test_a_frames_sites_and_rule_books_are_built_once_and_give_the_same_volumes():
+    torch.manual_seed(0)
+    verts = _sphere_vertices()
+    net = NeuralBody(named_config("cpu"), len(verts), 2).eval()
+    with torch.no_grad():
+        plain = net.encode(verts)
+        first = net.encode(verts, frame=0)
+        again = net.encode(verts, frame=0)
+    for a, b, c in zip(plain, first, again):
+        assert torch.equal(a.coords, b.coords) and torch.equal(a.features, b.features)
+        assert torch.equal(b.features, c.features) and b.rules is c.rules  # the second call reuses the first's
+    assert plain[0].rules is not first[0].rules
