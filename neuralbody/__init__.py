@@ -1,18 +1,17 @@
 """Neural Body-style sparse multi-view video reconstruction (in progress).
 
-What exists: :mod:`neuralbody.sparse` (sparse voxel volumes, a pure-PyTorch sparse 3D
-convolution and trilinear lookup, checked against dense ``conv3d`` and
-``grid_sample``), :mod:`neuralbody.render` (ray-box intersection, stratified samples,
-alpha compositing), :mod:`neuralbody.model` with :mod:`neuralbody.config` (structured
-latent codes on the body's vertices, the sparse CNN, density and colour decoders;
-configs ``paper`` and ``cpu``), :mod:`neuralbody.data` (training rays from a video
-read by :mod:`recon.video_set`), :mod:`neuralbody.training` (the task on
-:mod:`recon.train`: ``python -m neuralbody.training VIDEO -o RUN``; under
-``torchrun``, DDP), :mod:`neuralbody.field` (the band around the body where samples
-are evaluated; the per-frame density field), :mod:`neuralbody.checkpoint`. Level
-calibration, meshing through the shared pipeline, novel views, the ``recon video``
-commands and the benchmark come next; until then the method is not in
-:mod:`recon.methods`' registry.
+:mod:`neuralbody.sparse` (sparse voxel volumes, a pure-PyTorch sparse 3D convolution
+and trilinear lookup, checked against dense ``conv3d`` and ``grid_sample``),
+:mod:`neuralbody.render` (ray-box intersection, stratified samples, compositing),
+:mod:`neuralbody.model` with :mod:`neuralbody.config` (structured latent codes on the
+body's vertices, the sparse CNN, density and colour decoders; configs ``paper`` and
+``cpu``), :mod:`neuralbody.data` (training rays from a video read by
+:mod:`recon.video_set`), :mod:`neuralbody.training` (``recon train neuralbody VIDEO -o
+RUN``, on :mod:`recon.train`), :mod:`neuralbody.field` (the band around the body where
+samples are evaluated; the per-frame density field), :mod:`neuralbody.reconstruct`
+(:func:`load` → meshes through the shared pipeline, the level calibrated by silhouette
+IoU: ``recon video calibrate``, ``recon video mesh``). Novel-view rendering and the
+benchmark come next.
 """
 
 from __future__ import annotations
@@ -21,7 +20,10 @@ from .config import NeuralBodyConfig, named_config
 
 Config = NeuralBodyConfig
 
-__all__ = ["Config", "NeuralBodyConfig", "named_config", "build_model"]
+__all__ = ["Config", "NeuralBodyConfig", "named_config", "build_model", "train", "load", "SHIPPED_CHECKPOINT"]
+
+#: No model ships: a Neural Body model belongs to one subject's video.
+SHIPPED_CHECKPOINT = None
 
 
 def build_model(cfg: NeuralBodyConfig, vertices: int, frames: int):
@@ -29,3 +31,22 @@ def build_model(cfg: NeuralBodyConfig, vertices: int, frames: int):
     from .model import NeuralBody
 
     return NeuralBody(cfg, vertices, frames)
+
+
+def train(cfg):
+    """Run (or resume) a training run (:class:`neuralbody.training.TrainConfig`)."""
+    from .training import train as _train
+
+    return _train(cfg)
+
+
+def load(checkpoint, device="cpu"):
+    """A :class:`~neuralbody.reconstruct.VideoReconstructor` of a model file."""
+    from recon.errors import InputError
+
+    from .reconstruct import load as _load
+
+    if checkpoint is None:
+        raise InputError("checkpoint: Neural Body ships no model (each belongs to one video); pass the model.safetensors "
+                         "of recon train neuralbody")
+    return _load(checkpoint, device)

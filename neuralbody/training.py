@@ -167,7 +167,7 @@ class NeuralBodyTask:
 
         save_model(path, model, self.model_cfg, vertices=self.vertex_count, frames=len(self.video.frames),
                    info={**info, "video": str(self.cfg.data), "video_frames": self.video.frames,
-                         "band_m": self.cfg.band_m})
+                         "video_views": self.video.views, "band_m": self.cfg.band_m})
 
 
 def train(cfg: TrainConfig) -> dict:

@@ -46,6 +46,13 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
     "train": ("Train a method's model.", {
         name: (entry.train_command, entry.train_summary) for name, entry in METHODS.items()
     }),
+    "video": ("Reconstruct a person from a multi-view video (Neural Body; train with recon train neuralbody).", {
+        "calibrate": ("neuralbody.commands:VideoCalibrateCommand",
+                      "Choose a Neural Body model's density level by the silhouette IoU of its meshes in the training "
+                      "views."),
+        "mesh": ("neuralbody.commands:VideoMeshCommand",
+                 "Mesh frames of a video with a trained (calibrated) Neural Body model: one watertight mesh per frame."),
+    }),
     "bench": ("Benchmarks that print figures and write JSON (+ a chart).", {
         "extract": ("eval.commands:BenchExtractCommand",
                     "Benchmark adaptive vs dense extraction on a posed anny body (JSON + PNG chart)."),

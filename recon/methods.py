@@ -8,8 +8,10 @@ same small surface (its ``__init__``):
 * ``build_model(config)``: the network;
 * ``train(...)``: training through :mod:`recon.train`;
 * ``load(checkpoint=None, device="cpu")``: a loaded model (the shipped one when
-  ``checkpoint`` is None) whose ``field(...)`` returns a
-  :class:`recon.pipeline.MethodField` for :func:`recon.pipeline.field_to_mesh`.
+  ``checkpoint`` is None and the method ships one, ``SHIPPED_CHECKPOINT``) whose
+  ``field(...)`` returns a :class:`recon.pipeline.MethodField` for
+  :func:`recon.pipeline.field_to_mesh` (an image method's takes an image, a video
+  method's a video and a frame).
 """
 
 from __future__ import annotations
@@ -38,6 +40,10 @@ METHODS: dict[str, MethodEntry] = {
     "pifu": MethodEntry("pifu", "pifu", "image", "PIFu: a pixel-aligned implicit function over a stacked hourglass",
                         "pifu.train_config:TrainConfig",
                         "Train a PIFu model on a single-image set (one process; under torchrun: DDP)."),
+    "neuralbody": MethodEntry("neuralbody", "neuralbody", "video",
+                              "Neural Body: structured latent codes on the body, a sparse CNN, volume rendering",
+                              "neuralbody.training:TrainConfig",
+                              "Train a Neural Body model on a multi-view video (ZJU-MoCap layout)."),
 }
 
 

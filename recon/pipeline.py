@@ -117,7 +117,6 @@ def field_to_mesh(source: "MethodField | Field", extract: "Optional[ExtractConfi
     seconds = {**source.seconds, "extract": t_ext - t0, "post": t_post - t_ext, "colors": t_end - t_post}
     seconds["total"] = sum(seconds.values())
     record = {
-        **source.record,
         "frame": source.frame,
         "field": source.field.describe(),
         "extraction": result.stats.to_dict(),
@@ -128,4 +127,7 @@ def field_to_mesh(source: "MethodField | Field", extract: "Optional[ExtractConfi
         "faces": len(mesh.faces),
         "watertight": bool(mesh.is_watertight) if len(mesh.faces) else False,
     }
-    return MeshResult(mesh, record)
+    clash = sorted(set(source.record) & set(record))
+    if clash:  # a method's naming bug: its keys would be lost
+        raise ValueError(f"MethodField.record: the keys {clash} are the pipeline's own ({sorted(record)})")
+    return MeshResult(mesh, {**source.record, **record})

@@ -17,11 +17,20 @@ def test_each_method_offers_the_common_surface(name):
     module = load_method(name)
     for attr in ("Config", "named_config", "build_model", "train", "load", "SHIPPED_CHECKPOINT"):
         assert hasattr(module, attr), f"{name} lacks {attr}"
-    cfg = module.named_config("small")
-    assert isinstance(cfg, module.Config)
-    net = module.build_model(cfg)
-    assert sum(p.numel() for p in net.parameters()) > 0
-    assert callable(module.train)  # the function, not a submodule shadowing it
+    for attr in ("train", "load", "build_model", "named_config"):
+        assert callable(getattr(module, attr)), f"{name}.{attr} is not a function"  # not a submodule shadowing it
+    entry = METHODS[name]
+    from recon.cli import resolve
+
+    assert resolve(entry.train_command).__doc__.strip().splitlines()[0] == entry.train_summary
+
+
+def test_image_methods_build_their_named_configs():
+    for name in method_names("image"):
+        module = load_method(name)
+        cfg = module.named_config("small")
+        assert isinstance(cfg, module.Config)
+        assert sum(p.numel() for p in module.build_model(cfg).parameters()) > 0
 
 
 @pytest.mark.parametrize("name", method_names("image"))
@@ -46,3 +55,5 @@ def test_unknown_methods_are_refused_by_name():
 
     with pytest.raises(InputError, match=r"expected a registered image method \(pifu\), got 'nerf'"):
         load_method("nerf", "image")
+    with pytest.raises(InputError, match="registered video method"):
+        load_method("pifu", "video")

@@ -3,6 +3,7 @@ a few dozen steps lower the loss and raise the PSNR; the model file loads back."
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -17,30 +18,62 @@ def tiny_video(tmp_path_factory):
     return root
 
 
-def test_a_tiny_run_fits_its_frames_and_saves_a_model(tiny_video, tmp_path):
-    from neuralbody.checkpoint import load_model
+@pytest.fixture(scope="module")
+def tiny_run(tiny_video, tmp_path_factory):
+    """``(run folder, scores)`` of a 40-step run on the tiny video."""
     from neuralbody.training import TrainConfig, train
     from recon.train import TrainerConfig
 
-    cfg = TrainConfig(data=tiny_video, trainer=TrainerConfig(output=tmp_path / "run", steps=40, batch_size=1,
-                                                             log_every=10, val_every=20, checkpoint_every=40,
-                                                             progress=False, threads=2),
+    run = tmp_path_factory.mktemp("nbrun") / "run"
+    cfg = TrainConfig(data=tiny_video, trainer=TrainerConfig(output=run, steps=40, batch_size=1, log_every=10,
+                                                             val_every=20, checkpoint_every=40, progress=False,
+                                                             threads=2),
                       samples_per_ray=16, lr=3e-3)
     cfg.rays.rays_per_step, cfg.rays.edge_px = 128, 1
-    scores = train(cfg)
-    log = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    return run, train(cfg)
+
+
+def test_a_tiny_run_fits_its_frames_and_saves_a_model(tiny_video, tiny_run):
+    from neuralbody.checkpoint import load_model
+
+    run, scores = tiny_run
+    log = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     losses = [r["loss"] for r in log if r["event"] == "train"]
     vals = [r for r in log if r["event"] == "val"]
     assert losses[-1] < 0.5 * losses[0], losses
     assert vals[-1]["psnr"] > vals[0]["psnr"] and scores["psnr"] == vals[-1]["psnr"]
     # samples away from the body are never evaluated
     assert all(0.05 < r["evaluated_share"] < 0.9 for r in log if r["event"] == "train")
-    model, info = load_model(tmp_path / "run" / "model.safetensors")
-    import numpy as np
-
+    model, info = load_model(run / "model.safetensors")
     assert info["step"] == 40 and model.codes.num_embeddings == len(np.load(tiny_video / "vertices" / "0.npy"))
-    trained = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)["model"]
+    trained = torch.load(run / "checkpoint.pt", weights_only=True)["model"]
     assert torch.equal(trained["codes.weight"], model.codes.weight)
+
+
+def test_the_calibrated_model_meshes_a_frame_in_the_world_through_the_pipeline(tiny_video, tiny_run, tmp_path):
+    """recon video calibrate picks the level with the best silhouette IoU and stores it;
+    recon video mesh then writes a watertight mesh where the frame's GT scan stands."""
+    from neuralbody import load
+    from recon.cli import main
+    from recon.io import read_mesh
+
+    run, _ = tiny_run
+    assert main(["video", "calibrate", str(run / "model.safetensors"), "-o", str(tmp_path / "cal.safetensors"),
+                 "--levels", "2", "5", "10", "1000", "--resolution", "32"]) == 0
+    cal = load(tmp_path / "cal.safetensors")
+    rows = cal.info["level_calibration"]["rows"]
+    assert cal.level == max(rows, key=lambda r: r["silhouette_iou"])["level"] and rows[-1]["silhouette_iou"] < 0.5
+    assert main(["video", "mesh", str(tmp_path / "cal.safetensors"), "-o", str(tmp_path / "meshes"), "--frames", "0",
+                 "--resolution", "48", "--stats", str(tmp_path / "m.json")]) == 0
+    mesh, gt = read_mesh(tmp_path / "meshes" / "0.ply"), read_mesh(tiny_video / "scans" / "0.ply")
+    assert mesh.is_watertight and mesh.visual.vertex_colors.shape[0] == len(mesh.vertices)
+    lo, hi = np.maximum(mesh.bounds[0], gt.bounds[0]), np.minimum(mesh.bounds[1], gt.bounds[1])
+    inter = np.prod(np.clip(hi - lo, 0, None))
+    union = np.prod(np.ptp(mesh.bounds, 0)) + np.prod(np.ptp(gt.bounds, 0)) - inter
+    assert inter / union > 0.5  # its box is the GT scan's, in world metres
+    record = json.loads((tmp_path / "m.json").read_text())["frames"][0]
+    assert record["density_level"] == cal.level and record["video_frame"] == 0
+    assert main(["video", "mesh", str(run / "model.safetensors"), "-o", str(tmp_path / "m2")]) == 2  # uncalibrated
 
 
 def test_bad_training_inputs_are_named(tiny_video, tmp_path):

@@ -79,3 +79,5 @@ def test_bad_transforms_and_sources_are_refused():
 
     with pytest.raises(InputError, match="expected a MethodField or a Field"):
         field_to_mesh("sphere")
+    with pytest.raises(ValueError, match=r"the keys \['frame'\] are the pipeline's own"):
+        field_to_mesh(MethodField(SphereField(), record={"frame": 3}), ExtractConfig(resolution=16))

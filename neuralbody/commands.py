@@ -1,0 +1,92 @@
+"""The ``recon video`` verbs: calibrate a trained model's density level, mesh frames."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+from recon.errors import InputError
+from recon.extract import ExtractConfig
+from recon.post import PostConfig
+
+__all__ = ["VideoCalibrateCommand", "VideoMeshCommand"]
+
+
+def _video(model, path: Optional[Path]):
+    from recon.video_set import read_video_set
+
+    root = Path(path or model.info.get("video", ""))
+    frames = list(model.info.get("video_frames", [])) or None
+    return read_video_set(root, frames, model.info.get("video_views"))
+
+
+@dataclass
+class VideoCalibrateCommand:
+    """Choose a Neural Body model's density level by the silhouette IoU of its meshes in the training views."""
+
+    checkpoint: Path = field(metadata={"help": "model.safetensors from recon train neuralbody", "positional": True})
+    output: Path = field(metadata={"help": "the calibrated model file", "aliases": ("-o",)})
+    video: Optional[Path] = field(default=None, metadata={"help": "the video (default: the one it was trained on)"})
+    frames: tuple[int, ...] = field(default=(), metadata={"help": "frames to score (default: the first trained one)"})
+    levels: tuple[float, ...] = field(default=(2.0, 5.0, 10.0, 20.0, 50.0, 100.0),
+                                      metadata={"help": "candidate density levels (per metre)"})
+    resolution: int = field(default=96, metadata={"help": "extraction resolution while scoring"})
+    force: bool = field(default=False, metadata={"help": "overwrite the output"})
+
+    def main(self) -> int:
+        import neuralbody
+        from recon.io import check_output_path
+
+        check_output_path(self.output, force=self.force, suffixes=(".safetensors",))
+        if not self.levels or any(not lv > 0 for lv in self.levels):
+            raise InputError(f"levels: expected positive densities, got {list(self.levels)}")
+        rec = neuralbody.load(self.checkpoint)
+        video = _video(rec, self.video)
+        frames = list(self.frames) or video.frames[:1]
+        result = rec.calibrate_level(video, frames, levels=self.levels, resolution=self.resolution)
+        for row in result["rows"]:
+            print(f"level {row['level']:g}: silhouette IoU {row['silhouette_iou']:.3f}")
+        rec.save(self.output)
+        print(f"best level {result['best']['level']:g}; wrote {self.output}")
+        return 0
+
+
+@dataclass
+class VideoMeshCommand:
+    """Mesh frames of a video with a trained (calibrated) Neural Body model: one watertight mesh per frame."""
+
+    checkpoint: Path = field(metadata={"help": "a calibrated model.safetensors (recon video calibrate)",
+                                       "positional": True})
+    output: Path = field(metadata={"help": "folder for <frame>.ply", "aliases": ("-o",)})
+    video: Optional[Path] = field(default=None, metadata={"help": "the video (default: the one it was trained on)"})
+    frames: tuple[int, ...] = field(default=(), metadata={"help": "frames to mesh (default: every trained one)"})
+    extract: ExtractConfig = field(default_factory=ExtractConfig, metadata={"group": "extraction"})
+    post: PostConfig = field(default_factory=lambda: PostConfig(keep_largest=True), metadata={"group": "post-processing"})
+    colors: bool = field(default=True, metadata={"help": "vertex colours, as the training cameras see them"})
+    stats: Optional[Path] = field(default=None, metadata={"help": "write the frames' records here (JSON)"})
+    force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+
+    def main(self) -> int:
+        import neuralbody
+        from recon.io import check_output_path, prepare_output_folder, write_json, write_mesh
+        from recon.pipeline import field_to_mesh
+
+        rec = neuralbody.load(self.checkpoint)
+        video = _video(rec, self.video)
+        frames = list(self.frames) or video.frames
+        out = prepare_output_folder(self.output)
+        paths = [check_output_path(out / f"{f}.ply", force=self.force) for f in frames]
+        if self.stats is not None:
+            check_output_path(self.stats, force=self.force, suffixes=(".json",))
+        records = []
+        for f, path in zip(frames, paths):
+            # --level (the extraction's) overrides the model file's calibrated level
+            result = field_to_mesh(rec.field(video, f, self.extract.level), self.extract, self.post, colors=self.colors)
+            write_mesh(result.mesh, path, force=self.force)
+            records.append({**result.record, "output": str(path)})
+            print(f"wrote {path}: {result.record['faces']} faces, watertight={result.record['watertight']}; "
+                  f"{result.record['seconds']['total']:.1f} s")
+        if self.stats is not None:
+            write_json({"frames": records}, self.stats, force=self.force)
+        return 0

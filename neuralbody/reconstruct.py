@@ -1,0 +1,138 @@
+"""A trained Neural Body model, ready to make one mesh per video frame.
+
+``neuralbody.load(RUN/model.safetensors)`` gives a :class:`VideoReconstructor`; its
+``field(video, frame)`` is a :class:`recon.pipeline.MethodField` in world metres (the
+video's camera frame), so :func:`recon.pipeline.field_to_mesh` makes the mesh as for
+every method. The density level of the surface is never a hand-picked constant:
+:meth:`VideoReconstructor.calibrate_level` chooses, among candidate levels, the one
+whose meshes' silhouettes best match the training masks (mean IoU), and the model
+file carries it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from recon.errors import FieldError, InputError
+from recon.pipeline import MethodField
+
+from .field import BodyBand, NeuralBodyField
+from .model import NeuralBody, rotation_matrix, to_body_frame
+
+__all__ = ["VideoReconstructor", "load"]
+
+#: Candidate density levels (per metre) tried by :meth:`VideoReconstructor.calibrate_level`.
+CANDIDATE_LEVELS = (2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
+
+
+@dataclass
+class VideoReconstructor:
+    model: NeuralBody
+    info: dict
+
+    @property
+    def level(self) -> float | None:
+        """The calibrated density level (None until :meth:`calibrate_level` has run)."""
+        v = self.info.get("density_level")
+        return None if v is None else float(v)
+
+    @property
+    def band_m(self) -> float:
+        return float(self.info.get("band_m", 0.1))
+
+    def frame_index(self, video, frame: int) -> int:
+        """The model's latent index of video frame ``frame`` (its position in ``ims``)."""
+        trained = list(self.info.get("video_frames", []))
+        if frame not in trained:
+            raise InputError(f"frame {frame}: the model was trained on frames {trained}; a frame it has not seen "
+                             f"has no appearance latent")
+        return trained.index(frame)
+
+    @torch.no_grad()
+    def field(self, video, frame: int, level: float | None = None) -> MethodField:
+        """Frame ``frame`` of ``video`` (a :class:`recon.video_set.VideoSet`) as a density
+        field in world metres, with vertex colours seen from the training cameras."""
+        level = self.level if level is None else float(level)
+        if level is None or not level > 0:
+            raise InputError(f"level: expected a positive density level, got {level} (calibrate the model first: "
+                             f"recon video calibrate)")
+        t0 = time.perf_counter()
+        index = self.frame_index(video, frame)
+        verts = torch.from_numpy(video.vertices(frame))
+        Rh, Th = (torch.from_numpy(a.astype(np.float32)) for a in video.pose(frame))
+        R = rotation_matrix(Rh)
+        body = (verts - Th) @ R
+        volumes = self.model.encode(body, index)
+        band = BodyBand(body, self.band_m)
+        lo = verts.numpy().min(0) - self.band_m
+        hi = verts.numpy().max(0) + self.band_m
+        fld = NeuralBodyField(self.model, volumes, lambda p: to_body_frame(p, Rh, Th), band, lo, hi, level)
+        centres = [-(np.asarray(c.R).T @ np.asarray(c.t)) for c in (video.cameras[v] for v in video.views)]
+
+        def colours(vertices: np.ndarray) -> np.ndarray:
+            """The mean of the colours seen from each training camera (RGBA uint8)."""
+            pts = torch.from_numpy(np.asarray(vertices, np.float32))
+            pb = to_body_frame(pts, Rh, Th)
+            rgb = torch.zeros(len(pts), 3)
+            with torch.no_grad():
+                for c in centres:
+                    d = torch.nn.functional.normalize(pts - torch.from_numpy(c.astype(np.float32)), dim=1) @ R
+                    rgb += self.model.decode(volumes, pb, d, index)[1]
+            rgb = (rgb / len(centres)).clamp(0, 1).numpy()
+            return np.concatenate([(rgb * 255 + 0.5).astype(np.uint8), np.full((len(rgb), 1), 255, np.uint8)], 1)
+
+        record = {"video": str(video.root), "video_frame": frame, "density_level": level, "band_m": self.band_m}
+        return MethodField(fld, colors=colours, frame="world (the video's cameras), metres", record=record,
+                           seconds={"encode": time.perf_counter() - t0})
+
+    def calibrate_level(self, video, frames: list[int], *, levels=CANDIDATE_LEVELS, resolution: int = 96) -> dict:
+        """Choose the density level whose meshes' silhouettes, rendered into the training
+        cameras, best match the training masks (mean IoU over ``frames`` and views);
+        sets :attr:`level` and returns the record (levels, IoUs, the choice)."""
+        from recon.extract import ExtractConfig
+        from recon.pipeline import field_to_mesh
+        from recon.post import PostConfig
+        from recon.render import Renderer
+
+        rows = []
+        for level in levels:
+            ious = []
+            for f in frames:
+                try:
+                    mesh = field_to_mesh(self.field(video, f, level), ExtractConfig(resolution=resolution, progress=False),
+                                         PostConfig(keep_largest=True), colors=False).mesh
+                except FieldError:  # no surface at this level (all inside or all outside)
+                    mesh = None
+                for v in video.views:
+                    truth = video.mask(f, v)
+                    if mesh is None or not len(mesh.faces):
+                        ious.append(0.0)
+                        continue
+                    drawn = Renderer(mesh).render(video.cameras[v], ("mask",))["mask"]
+                    union = (drawn | truth).sum()
+                    ious.append(float((drawn & truth).sum() / union) if union else 0.0)
+            rows.append({"level": float(level), "silhouette_iou": float(np.mean(ious))})
+        best = max(rows, key=lambda r: r["silhouette_iou"])
+        self.info["density_level"] = best["level"]
+        self.info["level_calibration"] = {"frames": list(frames), "views": list(video.views),
+                                          "resolution": resolution, "rows": rows}
+        return {"rows": rows, "best": best}
+
+    def save(self, path: Path) -> Path:
+        """Write the model file with its current info (the calibrated level with it)."""
+        from .checkpoint import save_model
+
+        return save_model(path, self.model, self.model.cfg, vertices=self.model.codes.num_embeddings,
+                          frames=self.model.frame_latents.num_embeddings, info=self.info)
+
+
+def load(checkpoint: str | Path, device: str | torch.device = "cpu") -> VideoReconstructor:
+    from .checkpoint import load_model
+
+    model, info = load_model(Path(checkpoint), device)
+    return VideoReconstructor(model, info)
