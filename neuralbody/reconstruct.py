@@ -90,6 +90,53 @@ class VideoReconstructor:
         return MethodField(fld, colors=colours, frame="world (the video's cameras), metres", record=record,
                            seconds={"encode": time.perf_counter() - t0})
 
+    @torch.no_grad()
+    def render(self, video, frame: int, view: int, *, samples: int = 64, chunk: int = 4096) -> dict:
+        """Render frame ``frame`` into camera ``view`` (any camera of ``video``, held out or
+        not): ``rgb`` (H, W, 3) float32 over black, ``opacity`` (H, W), ``box`` (the pixel
+        box (u0, v0, u1, v1) of the body's projected box; rays outside it see nothing)."""
+        from .data import body_box, camera_rays
+        from .render import composite, ray_box, sample_depths
+
+        if not 0 <= view < len(video.cameras):
+            raise InputError(f"view: expected a camera index in 0..{len(video.cameras) - 1}, got {view}")
+        index = self.frame_index(video, frame)
+        cam = video.cameras[view]
+        verts = video.vertices(frame)
+        Rh, Th = (torch.from_numpy(a.astype(np.float32)) for a in video.pose(frame))
+        R = rotation_matrix(Rh)
+        body = (torch.from_numpy(verts) - Th) @ R
+        volumes = self.model.encode(body, index)
+        band = BodyBand(body, self.band_m)
+        lo, hi = body_box(verts, self.band_m)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        uv, _ = cam.project(corners)
+        u0, v0 = np.clip(np.floor(uv.min(0)).astype(int), 0, [cam.width, cam.height])
+        u1, v1 = np.clip(np.ceil(uv.max(0)).astype(int), 0, [cam.width, cam.height])
+        rgb = np.zeros((cam.height, cam.width, 3), np.float32)
+        opacity = np.zeros((cam.height, cam.width), np.float32)
+        vv, uu = np.mgrid[v0:v1, u0:u1]
+        pix = np.stack([uu.ravel(), vv.ravel()], 1)
+        lo_t, hi_t = torch.from_numpy(lo.astype(np.float32)), torch.from_numpy(hi.astype(np.float32))
+        for s in range(0, len(pix), chunk):
+            p = pix[s:s + chunk]
+            o, d = (torch.from_numpy(a.astype(np.float32)) for a in camera_rays(cam, p + 0.5))
+            near, far, hit = ray_box(o, d, lo_t, hi_t)
+            if not hit.any():
+                continue
+            o, d, near, far, p = o[hit], d[hit], near[hit], far[hit], p[hit.numpy()]
+            t = sample_depths(near, far, samples, stratified=False)
+            pts = ((o[:, None] + t[..., None] * d[:, None]).reshape(-1, 3) - Th) @ R
+            dirs = (d @ R)[:, None].expand(-1, samples, -1).reshape(-1, 3)
+            keep = band.contains(pts)
+            sigma, colour = pts.new_zeros(len(pts)), pts.new_zeros(len(pts), 3)
+            if keep.any():
+                sigma[keep], colour[keep] = self.model.decode(volumes, pts[keep], dirs[keep], index)
+            out = composite(sigma.reshape(t.shape), colour.reshape(*t.shape, 3), t, far)
+            rgb[p[:, 1], p[:, 0]] = out.rgb.numpy()
+            opacity[p[:, 1], p[:, 0]] = out.opacity.numpy()
+        return {"rgb": rgb, "opacity": opacity, "box": (int(u0), int(v0), int(u1), int(v1))}
+
     def calibrate_level(self, video, frames: list[int], *, levels=CANDIDATE_LEVELS, resolution: int = 96) -> dict:
         """Choose the density level whose meshes' silhouettes, rendered into the training
         cameras, best match the training masks (mean IoU over ``frames`` and views);

@@ -52,6 +52,9 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
                       "views."),
         "mesh": ("neuralbody.commands:VideoMeshCommand",
                  "Mesh frames of a video with a trained (calibrated) Neural Body model: one watertight mesh per frame."),
+        "render": ("neuralbody.commands:VideoRenderCommand",
+                   "Render frames of a video into a camera with a trained Neural Body model; PSNR and SSIM against its "
+                   "images."),
     }),
     "bench": ("Benchmarks that print figures and write JSON (+ a chart).", {
         "extract": ("eval.commands:BenchExtractCommand",

@@ -76,6 +76,30 @@ def test_the_calibrated_model_meshes_a_frame_in_the_world_through_the_pipeline(t
     assert main(["video", "mesh", str(run / "model.safetensors"), "-o", str(tmp_path / "m2")]) == 2  # uncalibrated
 
 
+def test_rendering_a_view_matches_its_masked_image(tiny_video, tiny_run, tmp_path):
+    from neuralbody import load
+    from neuralbody.commands import image_scores
+    from recon.cli import main
+    from recon.errors import InputError
+    from recon.video_set import read_video_set
+
+    run, _ = tiny_run
+    rec, video = load(run / "model.safetensors"), read_video_set(tiny_video)
+    r = rec.render(video, 0, 2, samples=16)
+    mask = video.mask(0, 2)
+    assert r["rgb"].shape == (64, 64, 3) and r["opacity"][mask].mean() > 3 * r["opacity"][~mask].mean()
+    truth = video.image(0, 2) * mask[..., None]
+    scores = image_scores(r["rgb"], truth, r["box"])
+    assert scores["psnr_image"] == pytest.approx(-10 * np.log10(np.mean((r["rgb"] - truth) ** 2)))
+    assert scores["psnr_image"] > 15 and 0 < scores["ssim_image"] <= 1
+    assert main(["video", "render", str(run / "model.safetensors"), "--view", "2", "--frames", "0", "--samples", "16",
+                 "-o", str(tmp_path / "img")]) == 0
+    rows = json.loads((tmp_path / "img" / "scores.json").read_text())["frames"]
+    assert (tmp_path / "img" / "0.png").is_file() and rows[0]["psnr_image"] == pytest.approx(scores["psnr_image"])
+    with pytest.raises(InputError, match=r"view: expected a camera index in 0..3, got 7"):
+        rec.render(video, 0, 7)
+
+
 def test_bad_training_inputs_are_named(tiny_video, tmp_path):
     from neuralbody.training import TrainConfig, NeuralBodyTask
     from recon.errors import InputError
