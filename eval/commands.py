@@ -12,6 +12,7 @@ from recon.errors import InputError
 from .bench_compare import BenchCompareConfig
 from .bench_digitize import BenchDigitizeConfig
 from .bench_eval import BenchEvalConfig
+from .bench_video import BenchVideoConfig
 from .calibrate import CalibrateConfig
 from .datasets import SingleImageSetConfig
 from .metrics import EvalConfig
@@ -210,3 +211,59 @@ class CalibrateCommand(CalibrateConfig):
         from .calibrate import run_calibrate
 
         return run_calibrate(self)
+
+
+@dataclass
+class VideoRenderCommand:
+    """Render frames of a video into a camera with a trained video model; PSNR and SSIM against its images."""
+
+    checkpoint: Path = field(metadata={"help": "model.safetensors from recon train neuralbody", "positional": True})
+    output: Path = field(metadata={"help": "folder for <frame>.png and scores.json", "aliases": ("-o",)})
+    view: int = field(default=0, metadata={"help": "the camera index (a held-out one for novel views)"})
+    method: str = field(default="neuralbody", metadata={"help": "the video method (recon.methods)"})
+    video: Optional[Path] = field(default=None, metadata={"help": "the video (default: the one it was trained on)"})
+    frames: tuple[int, ...] = field(default=(), metadata={"help": "frames to render (default: every trained one)"})
+    samples: int = field(default=64, metadata={"help": "samples per ray"})
+    force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+
+    def main(self) -> int:
+        import cv2
+        import numpy as np
+
+        from recon.io import check_output_path, prepare_output_folder, write_json
+        from recon.methods import load_method
+        from recon.video_set import read_video_set
+
+        from .image_scores import image_scores
+
+        rec = load_method(self.method, "video").load(self.checkpoint)
+        root = Path(self.video or rec.info.get("video", ""))
+        video = read_video_set(root, list(rec.info.get("video_frames", [])) or None)  # every camera
+        frames = list(self.frames) or video.frames
+        out = prepare_output_folder(self.output)
+        paths = [check_output_path(out / f"{f}.png", force=self.force, suffixes=(".png",)) for f in frames]
+        scores_path = check_output_path(out / "scores.json", force=self.force, suffixes=(".json",))
+        rows = []
+        for f, path in zip(frames, paths):
+            r = rec.render(video, f, self.view, samples=self.samples)
+            img = (np.clip(r["rgb"], 0, 1) * 255 + 0.5).astype(np.uint8)[..., ::-1]
+            tmp = path.with_name(f".{path.name}.tmp.png")
+            cv2.imwrite(str(tmp), img)
+            tmp.replace(path)
+            truth = video.image(f, self.view) * video.mask(f, self.view)[..., None]
+            rows.append({"frame": f, "view": self.view, **image_scores(r["rgb"], truth, r["box"])})
+            print(f"wrote {path}: PSNR {rows[-1]['psnr_image']:.2f} dB (box {rows[-1]['psnr_box']:.2f} dB), "
+                  f"SSIM {rows[-1]['ssim_image']:.3f}")
+        write_json({"view": self.view, "held_out": self.view not in rec.info.get("video_views", []), "frames": rows},
+                   scores_path, force=self.force)
+        return 0
+
+
+@dataclass
+class BenchVideoCommand(BenchVideoConfig):
+    """Benchmark a video model's meshes and held-out renderings against GT, with the body and visual-hull baselines (JSON)."""
+
+    def main(self) -> int:
+        from .bench_video import run_bench_video
+
+        return run_bench_video(self)

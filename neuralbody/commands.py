@@ -1,4 +1,5 @@
-"""The ``recon video`` verbs: calibrate a trained model's density level, mesh frames, render views."""
+"""The ``recon video`` verbs of the method: calibrate a trained model's density level, mesh frames
+(``recon video render``, which scores against images, is :mod:`eval.commands`')."""
 
 from __future__ import annotations
 
@@ -6,13 +7,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
-
 from recon.errors import InputError
 from recon.extract import ExtractConfig
 from recon.post import PostConfig
 
-__all__ = ["VideoCalibrateCommand", "VideoMeshCommand", "VideoRenderCommand", "image_scores"]
+__all__ = ["VideoCalibrateCommand", "VideoMeshCommand"]
 
 
 def _video(model, path: Optional[Path]):
@@ -91,68 +90,4 @@ class VideoMeshCommand:
                   f"{result.record['seconds']['total']:.1f} s")
         if self.stats is not None:
             write_json({"frames": records}, self.stats, force=self.force)
-        return 0
-
-
-def image_scores(rendered: np.ndarray, truth: np.ndarray, box: tuple[int, int, int, int]) -> dict:
-    """PSNR (dB) and SSIM of a rendering against the masked truth (both (H, W, 3) in
-    [0, 1]): over the whole image, and inside the body's projected box (Neural Body's
-    protocol)."""
-    from skimage.metrics import structural_similarity
-
-    def psnr(a, b):
-        mse = float(np.mean((a - b) ** 2))
-        return float("inf") if mse == 0 else -10 * np.log10(mse)
-
-    u0, v0, u1, v1 = box
-    crop = (slice(v0, v1), slice(u0, u1))
-    out = {"psnr_image": psnr(rendered, truth), "ssim_image": float(structural_similarity(
-        rendered, truth, channel_axis=2, data_range=1.0))}
-    a, b = rendered[crop], truth[crop]
-    side = min(a.shape[:2])
-    out["psnr_box"] = psnr(a, b)
-    out["ssim_box"] = (float(structural_similarity(a, b, channel_axis=2, data_range=1.0, win_size=min(7, side - (1 - side % 2))))
-                       if side >= 3 else None)
-    return out
-
-
-@dataclass
-class VideoRenderCommand:
-    """Render frames of a video into a camera with a trained Neural Body model; PSNR and SSIM against its images."""
-
-    checkpoint: Path = field(metadata={"help": "model.safetensors from recon train neuralbody", "positional": True})
-    output: Path = field(metadata={"help": "folder for <frame>.png and scores.json", "aliases": ("-o",)})
-    view: int = field(default=0, metadata={"help": "the camera index (a held-out one for novel views)"})
-    video: Optional[Path] = field(default=None, metadata={"help": "the video (default: the one it was trained on)"})
-    frames: tuple[int, ...] = field(default=(), metadata={"help": "frames to render (default: every trained one)"})
-    samples: int = field(default=64, metadata={"help": "samples per ray"})
-    force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
-
-    def main(self) -> int:
-        import cv2
-
-        import neuralbody
-        from recon.io import check_output_path, prepare_output_folder, write_json
-        from recon.video_set import read_video_set
-
-        rec = neuralbody.load(self.checkpoint)
-        root = Path(self.video or rec.info.get("video", ""))
-        video = read_video_set(root, list(rec.info.get("video_frames", [])) or None)  # every camera
-        frames = list(self.frames) or video.frames
-        out = prepare_output_folder(self.output)
-        paths = [check_output_path(out / f"{f}.png", force=self.force, suffixes=(".png",)) for f in frames]
-        scores_path = check_output_path(out / "scores.json", force=self.force, suffixes=(".json",))
-        rows = []
-        for f, path in zip(frames, paths):
-            r = rec.render(video, f, self.view, samples=self.samples)
-            img = (np.clip(r["rgb"], 0, 1) * 255 + 0.5).astype(np.uint8)[..., ::-1]
-            tmp = path.with_name(f".{path.name}.tmp.png")
-            cv2.imwrite(str(tmp), img)
-            tmp.replace(path)
-            truth = video.image(f, self.view) * video.mask(f, self.view)[..., None]
-            rows.append({"frame": f, "view": self.view, **image_scores(r["rgb"], truth, r["box"])})
-            print(f"wrote {path}: PSNR {rows[-1]['psnr_image']:.2f} dB (box {rows[-1]['psnr_box']:.2f} dB), "
-                  f"SSIM {rows[-1]['ssim_image']:.3f}")
-        write_json({"view": self.view, "held_out": self.view not in rec.info.get("video_views", []), "frames": rows},
-                   scores_path, force=self.force)
         return 0

@@ -52,9 +52,8 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
                       "views."),
         "mesh": ("neuralbody.commands:VideoMeshCommand",
                  "Mesh frames of a video with a trained (calibrated) Neural Body model: one watertight mesh per frame."),
-        "render": ("neuralbody.commands:VideoRenderCommand",
-                   "Render frames of a video into a camera with a trained Neural Body model; PSNR and SSIM against its "
-                   "images."),
+        "render": ("eval.commands:VideoRenderCommand",
+                   "Render frames of a video into a camera with a trained video model; PSNR and SSIM against its images."),
     }),
     "bench": ("Benchmarks that print figures and write JSON (+ a chart).", {
         "extract": ("eval.commands:BenchExtractCommand",
@@ -68,6 +67,9 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         "digitize": ("eval.commands:BenchDigitizeCommand",
                      "Benchmark single-image digitization on held-out synthetic views: Chamfer/P2S/Normal and seconds "
                      "(JSON + chart)."),
+        "video": ("eval.commands:BenchVideoCommand",
+                  "Benchmark a video model's meshes and held-out renderings against GT, with the body and visual-hull "
+                  "baselines (JSON)."),
         "compare": ("eval.commands:BenchCompareCommand",
                     "Compare two benchmark records view by view: paired differences of each metric (JSON)."),
     }),

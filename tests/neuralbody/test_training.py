@@ -74,11 +74,19 @@ def test_the_calibrated_model_meshes_a_frame_in_the_world_through_the_pipeline(t
     record = json.loads((tmp_path / "m.json").read_text())["frames"][0]
     assert record["density_level"] == cal.level and record["video_frame"] == 0
     assert main(["video", "mesh", str(run / "model.safetensors"), "-o", str(tmp_path / "m2")]) == 2  # uncalibrated
+    # the benchmark: the method's meshes beside the naked body and the visual hull, in one run
+    assert main(["bench", "video", str(tmp_path / "cal.safetensors"), "--frames", "0", "--resolution", "32",
+                 "--hull-voxel-m", "0.03", "--output-dir", str(tmp_path / "bench")]) == 0
+    bench = json.loads((tmp_path / "bench" / "bench_video.json").read_text())
+    meshes = bench["rows"][0]["meshes"]
+    assert set(meshes) == {"method", "naked body", "visual hull (4 views)"} and bench["held_out_views"] == []
+    assert all(np.isfinite(m["chamfer_cm"]) for m in meshes.values())
+    assert meshes["naked body"]["p2s_cm"] < meshes["visual hull (4 views)"]["p2s_cm"]  # the body lies inside its clothes
 
 
 def test_rendering_a_view_matches_its_masked_image(tiny_video, tiny_run, tmp_path):
     from neuralbody import load
-    from neuralbody.commands import image_scores
+    from eval.image_scores import image_scores
     from recon.cli import main
     from recon.errors import InputError
     from recon.video_set import read_video_set

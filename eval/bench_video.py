@@ -1,0 +1,156 @@
+"""``recon bench video``: a trained video model's meshes and renderings against ground
+truth, beside the baselines every such method must beat, measured in one run.
+
+Per frame of a synthetic clip (``recon synth video``, whose ``scans/<frame>.ply`` are
+the clothed GT scans): Chamfer / P2S / Normal / F-score (:mod:`eval.metrics`) of
+
+* the method's mesh (through its public API and the shared pipeline);
+* the **naked body**: the posed body model's own mesh (the video's vertices with the
+  body model's faces), what a method adds clothes to;
+* the **visual hull** of the training masks and of every camera's masks, carved on a
+  grid of ``hull_voxel_m`` (what the masks alone say);
+
+and, on the held-out cameras, PSNR and SSIM of the method's renderings (over the image
+and inside the body's box). Writes ``bench_video.json``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import torch
+
+from recon.errors import InputError
+from recon.field import Bounds, Field, FieldKind
+
+__all__ = ["BenchVideoConfig", "run_bench_video", "VisualHullField", "naked_body_mesh"]
+
+
+class VisualHullField(Field):
+    """Occupancy 1 where a world point projects inside the mask of every given camera
+    (the visual hull), 0 elsewhere, over ``bounds``."""
+
+    def __init__(self, cameras, masks, bounds: Bounds) -> None:
+        super().__init__(bounds, FieldKind.OCCUPANCY)
+        if len(cameras) != len(masks) or not cameras:
+            raise ValueError(f"cameras and masks: expected one mask per camera, got {len(cameras)} and {len(masks)}")
+        self.cameras, self.masks = cameras, masks
+
+    def forward(self, points: torch.Tensor) -> torch.Tensor:
+        p = points.detach().double().cpu().numpy()
+        inside = np.ones(len(p), bool)
+        for cam, mask in zip(self.cameras, self.masks):
+            uv, z = cam.project(p)
+            u, v = np.floor(uv[:, 0]).astype(np.int64, copy=False), np.floor(uv[:, 1]).astype(np.int64, copy=False)
+            ok = (z > 0) & (u >= 0) & (u < mask.shape[1]) & (v >= 0) & (v < mask.shape[0])
+            hit = np.zeros(len(p), bool)
+            hit[ok] = mask[v[ok], u[ok]]
+            inside &= hit
+        return torch.from_numpy(inside.astype(np.float32))
+
+
+def naked_body_mesh(vertices: np.ndarray):
+    """The body model's own mesh on a frame's vertices (anny's topology)."""
+    import trimesh
+
+    from recon.body import AnnyBody
+
+    faces = AnnyBody().faces
+    if int(faces.max()) + 1 != len(vertices):
+        raise InputError(f"vertices: {len(vertices)} of them, but anny's topology has {int(faces.max()) + 1}; the naked "
+                         f"body baseline needs the body model the video was made with")
+    return trimesh.Trimesh(vertices, faces, process=False)
+
+
+@dataclass
+class BenchVideoConfig:
+    checkpoint: Path = field(metadata={"help": "a calibrated video model (recon video calibrate)", "positional": True})
+    video: Optional[Path] = field(default=None, metadata={"help": "the clip (default: the one it was trained on)"})
+    method: str = field(default="neuralbody", metadata={"help": "the video method (recon.methods)"})
+    frames: tuple[int, ...] = field(default=(), metadata={"help": "frames to score (default: every trained one)"})
+    resolution: int = field(default=256, metadata={"help": "extraction resolution of the method's meshes"})
+    hull_voxel_m: float = field(default=0.005, metadata={"help": "grid spacing (m) of the visual-hull baselines"})
+    samples: int = field(default=64, metadata={"help": "samples per ray when rendering held-out cameras"})
+    output_dir: Path = field(default=Path("out/bench_video"), metadata={"help": "folder for bench_video.json"})
+    force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+
+
+def run_bench_video(cmd: BenchVideoConfig) -> int:
+    from recon.extract import ExtractConfig
+    from recon.io import check_output_path, prepare_output_folder, read_mesh, write_json
+    from recon.methods import load_method
+    from recon.pipeline import field_to_mesh
+    from recon.post import PostConfig
+    from recon.video_set import read_video_set
+
+    from .image_scores import image_scores
+    from .metrics import DEFINITION_VERSION, EvalConfig, evaluate_meshes
+
+    if not cmd.hull_voxel_m > 0:
+        raise InputError(f"hull_voxel_m: expected a positive spacing in metres, got {cmd.hull_voxel_m}")
+    out = prepare_output_folder(cmd.output_dir)
+    json_path = check_output_path(out / "bench_video.json", force=cmd.force, suffixes=(".json",))
+    method = load_method(cmd.method, "video")
+    rec = method.load(cmd.checkpoint)
+    root = Path(cmd.video or rec.info.get("video", ""))
+    video = read_video_set(root, list(rec.info.get("video_frames", [])) or None)  # every camera
+    train_views = list(rec.info.get("video_views", range(len(video.cameras))))
+    held_out = [v for v in range(len(video.cameras)) if v not in train_views]
+    frames = list(cmd.frames) or video.frames
+    metrics = EvalConfig()
+    post = PostConfig(keep_largest=True)
+    rows = []
+    for f in frames:
+        gt_path = root / "scans" / f"{video.number(f)}.ply"
+        if not gt_path.is_file():
+            raise InputError(f"scan {gt_path}: no GT scan for frame {f} (expected a clip from recon synth video)")
+        gt = read_mesh(gt_path)
+        verts = video.vertices(f)
+        lo, hi = verts.min(0) - 0.15, verts.max(0) + 0.15
+        meshes, seconds = {}, {}
+        t0 = time.perf_counter()
+        meshes["method"] = field_to_mesh(rec.field(video, f), ExtractConfig(resolution=cmd.resolution, progress=False),
+                                         post, colors=False).mesh
+        seconds["method"] = time.perf_counter() - t0
+        meshes["naked body"] = naked_body_mesh(verts)
+        resolution = int(np.ceil((hi - lo).max() / cmd.hull_voxel_m)) + 1
+        for name, views in ((f"visual hull ({len(train_views)} views)", train_views),
+                            (f"visual hull ({len(video.cameras)} views)", list(range(len(video.cameras))))):
+            t0 = time.perf_counter()
+            hull = VisualHullField([video.cameras[v] for v in views], [video.mask(f, v) for v in views],
+                                   Bounds(tuple(lo), tuple(hi)))
+            meshes[name] = field_to_mesh(hull, ExtractConfig(resolution=resolution, progress=False), post,
+                                         colors=False).mesh
+            seconds[name] = time.perf_counter() - t0
+        row = {"frame": f, "meshes": {}}
+        for name, mesh in meshes.items():
+            m = evaluate_meshes(mesh, gt, metrics)
+            row["meshes"][name] = {"chamfer_cm": m.chamfer_cm, "p2s_cm": m.p2s_cm, "normal": m.normal,
+                                   "fscore": {str(t): v for t, v in m.fscore.items()}, "seconds": seconds.get(name)}
+        row["held_out_views"] = []
+        for v in held_out:
+            r = rec.render(video, f, v, samples=cmd.samples)
+            truth = video.image(f, v) * video.mask(f, v)[..., None]
+            row["held_out_views"].append({"view": v, **image_scores(r["rgb"], truth, r["box"])})
+        rows.append(row)
+        print(f"frame {f}: " + ", ".join(f"{k} {v['chamfer_cm']:.2f} cm" for k, v in row["meshes"].items()))
+    names = list(rows[0]["meshes"])
+    summary = {name: {"chamfer_cm": statistics.mean(r["meshes"][name]["chamfer_cm"] for r in rows),
+                      "p2s_cm": statistics.mean(r["meshes"][name]["p2s_cm"] for r in rows)} for name in names}
+    psnr = [v["psnr_image"] for r in rows for v in r["held_out_views"]]
+    record = {"benchmark": "recon bench video", "metrics_definition": DEFINITION_VERSION,
+              "checkpoint": str(cmd.checkpoint), "video": str(root), "train_views": train_views,
+              "held_out_views": held_out, "hull_voxel_m": cmd.hull_voxel_m, "resolution": cmd.resolution,
+              "summary": {**summary, "held_out_psnr": statistics.mean(psnr) if psnr else None}, "rows": rows}
+    write_json(record, json_path, force=cmd.force)
+    for name in names:
+        print(f"{name}: Chamfer {summary[name]['chamfer_cm']:.2f} cm, P2S {summary[name]['p2s_cm']:.2f} cm")
+    if psnr:
+        print(f"held-out cameras: PSNR {statistics.mean(psnr):.2f} dB")
+    print(f"wrote {json_path}")
+    return 0
