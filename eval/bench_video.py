@@ -86,7 +86,7 @@ def run_bench_video(cmd: BenchVideoConfig) -> int:
     from recon.methods import load_method
     from recon.pipeline import field_to_mesh
     from recon.post import PostConfig
-    from recon.video_set import read_video_set
+    from recon.video_set import read_trained_video
 
     from .image_scores import image_scores
     from .metrics import DEFINITION_VERSION, EvalConfig, evaluate_meshes
@@ -97,8 +97,8 @@ def run_bench_video(cmd: BenchVideoConfig) -> int:
     json_path = check_output_path(out / "bench_video.json", force=cmd.force, suffixes=(".json",))
     method = load_method(cmd.method, "video")
     rec = method.load(cmd.checkpoint)
-    root = Path(cmd.video or rec.info.get("video", ""))
-    video = read_video_set(root, list(rec.info.get("video_frames", [])) or None)  # every camera
+    video = read_trained_video(rec.info, cmd.video, all_cameras=True)
+    root = video.root
     train_views = list(rec.info.get("video_views", range(len(video.cameras))))
     held_out = [v for v in range(len(video.cameras)) if v not in train_views]
     frames = list(cmd.frames) or video.frames

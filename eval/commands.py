@@ -232,13 +232,12 @@ class VideoRenderCommand:
 
         from recon.io import check_output_path, prepare_output_folder, write_json
         from recon.methods import load_method
-        from recon.video_set import read_video_set
+        from recon.video_set import read_trained_video
 
         from .image_scores import image_scores
 
         rec = load_method(self.method, "video").load(self.checkpoint)
-        root = Path(self.video or rec.info.get("video", ""))
-        video = read_video_set(root, list(rec.info.get("video_frames", [])) or None)  # every camera
+        video = read_trained_video(rec.info, self.video, all_cameras=True)
         frames = list(self.frames) or video.frames
         out = prepare_output_folder(self.output)
         paths = [check_output_path(out / f"{f}.png", force=self.force, suffixes=(".png",)) for f in frames]

@@ -8,18 +8,11 @@ from pathlib import Path
 from typing import Optional
 
 from recon.errors import InputError
+from recon.video_set import read_trained_video
 from recon.extract import ExtractConfig
 from recon.post import PostConfig
 
 __all__ = ["VideoCalibrateCommand", "VideoMeshCommand"]
-
-
-def _video(model, path: Optional[Path]):
-    from recon.video_set import read_video_set
-
-    root = Path(path or model.info.get("video", ""))
-    frames = list(model.info.get("video_frames", [])) or None
-    return read_video_set(root, frames, model.info.get("video_views"))
 
 
 @dataclass
@@ -43,7 +36,7 @@ class VideoCalibrateCommand:
         if not self.levels or any(not lv > 0 for lv in self.levels):
             raise InputError(f"levels: expected positive densities, got {list(self.levels)}")
         rec = neuralbody.load(self.checkpoint)
-        video = _video(rec, self.video)
+        video = read_trained_video(rec.info, self.video)
         frames = list(self.frames) or video.frames[:1]
         result = rec.calibrate_level(video, frames, levels=self.levels, resolution=self.resolution)
         for row in result["rows"]:
@@ -74,7 +67,7 @@ class VideoMeshCommand:
         from recon.pipeline import field_to_mesh
 
         rec = neuralbody.load(self.checkpoint)
-        video = _video(rec, self.video)
+        video = read_trained_video(rec.info, self.video)
         frames = list(self.frames) or video.frames
         out = prepare_output_folder(self.output)
         paths = [check_output_path(out / f"{f}.ply", force=self.force) for f in frames]

@@ -23,7 +23,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["VideoSet", "read_video_set", "MAX_BODY_EXTENT_M"]
+__all__ = ["VideoSet", "read_video_set", "read_trained_video", "MAX_BODY_EXTENT_M"]
 
 #: A body's vertices span less than this (m); more means millimetres, or no body.
 MAX_BODY_EXTENT_M = 5.0
@@ -172,3 +172,12 @@ def read_video_set(root: Path, frames: Optional[Sequence[int]] = None,
             if not path.is_file():
                 raise InputError(f"{sub} {path}: missing for frame {f}")
     return video
+
+
+def read_trained_video(info: dict, video: Optional[Path] = None, *, all_cameras: bool = False) -> VideoSet:
+    """The video a model was trained on, as its model file's ``info`` records it
+    (``video``, ``video_frames``, ``video_views``), or ``video`` instead: its trained
+    frames, and its training cameras (every camera with ``all_cameras``)."""
+    root = Path(video) if video is not None else Path(info.get("video", ""))
+    frames = list(info.get("video_frames", [])) or None
+    return read_video_set(root, frames, None if all_cameras else info.get("video_views"))
