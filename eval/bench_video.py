@@ -32,26 +32,17 @@ __all__ = ["BenchVideoConfig", "run_bench_video", "VisualHullField", "naked_body
 
 
 class VisualHullField(Field):
-    """Occupancy 1 where a world point projects inside the mask of every given camera
-    (the visual hull), 0 elsewhere, over ``bounds``."""
+    """Occupancy 1 where a world point lies inside the visual hull of the given cameras'
+    masks (:class:`recon.visual_hull.MaskHull`), 0 elsewhere, over ``bounds``."""
 
     def __init__(self, cameras, masks, bounds: Bounds) -> None:
+        from recon.visual_hull import MaskHull
+
         super().__init__(bounds, FieldKind.OCCUPANCY)
-        if len(cameras) != len(masks) or not cameras:
-            raise ValueError(f"cameras and masks: expected one mask per camera, got {len(cameras)} and {len(masks)}")
-        self.cameras, self.masks = cameras, masks
+        self.hull = MaskHull(cameras, masks)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
-        p = points.detach().double().cpu().numpy()
-        inside = np.ones(len(p), bool)
-        for cam, mask in zip(self.cameras, self.masks):
-            uv, z = cam.project(p)
-            u, v = np.floor(uv[:, 0]).astype(np.int64, copy=False), np.floor(uv[:, 1]).astype(np.int64, copy=False)
-            ok = (z > 0) & (u >= 0) & (u < mask.shape[1]) & (v >= 0) & (v < mask.shape[0])
-            hit = np.zeros(len(p), bool)
-            hit[ok] = mask[v[ok], u[ok]]
-            inside &= hit
-        return torch.from_numpy(inside.astype(np.float32))
+        return self.hull.contains(points).to(torch.float32)
 
 
 def naked_body_mesh(vertices: np.ndarray):

@@ -217,7 +217,7 @@ class CalibrateCommand(CalibrateConfig):
 class VideoRenderCommand:
     """Render frames of a video into a camera with a trained video model; PSNR and SSIM against its images."""
 
-    checkpoint: Path = field(metadata={"help": "model.safetensors from recon train neuralbody", "positional": True})
+    checkpoint: Path = field(metadata={"help": "model.safetensors from recon video train", "positional": True})
     output: Path = field(metadata={"help": "folder for <frame>.png and scores.json", "aliases": ("-o",)})
     view: int = field(default=0, metadata={"help": "the camera index (a held-out one for novel views)"})
     method: str = field(default="neuralbody", metadata={"help": "the video method (recon.methods)"})

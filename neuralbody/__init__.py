@@ -1,4 +1,4 @@
-"""Neural Body-style sparse multi-view video reconstruction (in progress).
+"""Neural Body-style sparse multi-view video reconstruction.
 
 :mod:`neuralbody.sparse` (sparse voxel volumes, a pure-PyTorch sparse 3D convolution
 and trilinear lookup, checked against dense ``conv3d`` and ``grid_sample``),
@@ -6,12 +6,13 @@ and trilinear lookup, checked against dense ``conv3d`` and ``grid_sample``),
 :mod:`neuralbody.model` with :mod:`neuralbody.config` (structured latent codes on the
 body's vertices, the sparse CNN, density and colour decoders; configs ``paper`` and
 ``cpu``), :mod:`neuralbody.data` (training rays from a video read by
-:mod:`recon.video_set`), :mod:`neuralbody.training` (``recon train neuralbody VIDEO -o
-RUN``, on :mod:`recon.train`), :mod:`neuralbody.field` (the band around the body where
-samples are evaluated; the per-frame density field), :mod:`neuralbody.reconstruct`
-(:func:`load` → meshes through the shared pipeline, the level calibrated by silhouette
-IoU: ``recon video calibrate``, ``recon video mesh``). Novel-view rendering and the
-benchmark come next.
+:mod:`recon.video_set`), :mod:`neuralbody.region` (where samples are evaluated: near
+the body or inside the training views' visual hull), :mod:`neuralbody.training`
+(``recon video train VIDEO -o RUN``, on :mod:`recon.train`), :mod:`neuralbody.field`
+(the per-frame density field), :mod:`neuralbody.reconstruct` (:func:`load` → meshes
+through the shared pipeline, the level calibrated by silhouette IoU, renders of any
+camera: ``recon video calibrate|mesh|render``), :mod:`neuralbody.bench_step` (the cost
+of a training step by config and region: ``recon bench video-step``).
 """
 
 from __future__ import annotations
@@ -48,5 +49,5 @@ def load(checkpoint, device="cpu"):
 
     if checkpoint is None:
         raise InputError("checkpoint: Neural Body ships no model (each belongs to one video); pass the model.safetensors "
-                         "of recon train neuralbody")
+                         "of recon video train")
     return _load(checkpoint, device)

@@ -19,7 +19,7 @@ __all__ = ["VideoCalibrateCommand", "VideoMeshCommand"]
 class VideoCalibrateCommand:
     """Choose a Neural Body model's density level by the silhouette IoU of its meshes in the training views."""
 
-    checkpoint: Path = field(metadata={"help": "model.safetensors from recon train neuralbody", "positional": True})
+    checkpoint: Path = field(metadata={"help": "model.safetensors from recon video train", "positional": True})
     output: Path = field(metadata={"help": "the calibrated model file", "aliases": ("-o",)})
     video: Optional[Path] = field(default=None, metadata={"help": "the video (default: the one it was trained on)"})
     frames: tuple[int, ...] = field(default=(), metadata={"help": "frames to score (default: the first trained one)"})

@@ -6,7 +6,9 @@ runs the sparse CNN once for the frame and supervises it from all sides. Per vie
 ``edge_px`` (Neural Body leaves a band around the mask edge out: masks are least
 reliable there), the rest at pixels outside the mask, dilated by ``edge_px``, within
 the projection of the body's box (rays elsewhere see nothing). Targets are the image
-with the background set to black and the mask. Every draw comes from ``(seed, epoch,
+with the background set to black and the mask. A view whose mask is empty in a frame
+(the subject left it) is left out of that frame and listed in ``skipped``; a frame
+the subject left in every view is refused. Every draw comes from ``(seed, epoch,
 index)``, so a resumed run sees the same rays.
 """
 
@@ -74,6 +76,7 @@ class VideoRays:
         self.video, self.cfg, self.seed = video, cfg, int(seed)
         self._ray_box = ray_box
         self.frames = []
+        self.skipped: list[dict] = []  # (frame, camera) pairs left out: the subject is not in that view
         k = np.ones((2 * cfg.edge_px + 1,) * 2, np.uint8)
         for f in video.frames:
             verts = video.vertices(f)
@@ -83,9 +86,9 @@ class VideoRays:
             for v in video.views:
                 cam = video.cameras[v]
                 mask = video.mask(f, v)
-                if not mask.any():
-                    raise InputError(f"mask of frame {f}, camera {v}: empty (expected the subject in every "
-                                     f"training view; leave that view out with --views)")
+                if not mask.any():  # the subject left this view: the frame trains on the others
+                    self.skipped.append({"frame": f, "camera": v, "reason": "empty mask"})
+                    continue
                 rgb = video.image(f, v) * mask[..., None]
                 inner = cv2.erode(mask.astype(np.uint8), k) > 0 if cfg.edge_px else mask
                 outer = cv2.dilate(mask.astype(np.uint8), k) > 0 if cfg.edge_px else mask
@@ -98,11 +101,26 @@ class VideoRays:
                 in_box[max(v0, 0):max(v1, 0), max(u0, 0):max(u1, 0)] = True
                 views.append({"camera": cam, "rgb": rgb.astype(np.float32), "inside": np.flatnonzero(inner),
                               "outside": np.flatnonzero(in_box & ~outer), "width": mask.shape[1],
-                              "mask": mask.ravel()})
+                              "mask": mask.ravel(), "silhouette": mask})
+            if not views:
+                raise InputError(f"frame {f}: the subject is outside every training camera ({video.views}: their masks "
+                                 f"are empty); leave the frame out with --frames")
             self.frames.append({"vertices": verts, "Rh": Rh, "Th": Th, "lo": lo, "hi": hi, "views": views})
 
     def __len__(self) -> int:
         return len(self.frames)
+
+    def hull(self, index: int, dilate_px: int):
+        """The visual hull of item ``index``'s training masks (:class:`recon.visual_hull.MaskHull`),
+        grown by ``dilate_px``; built once per item and size."""
+        from recon.visual_hull import MaskHull
+
+        cache = self.__dict__.setdefault("_hulls", {})
+        if (index, dilate_px) not in cache:
+            views = self.frames[index]["views"]
+            cache[index, dilate_px] = MaskHull([v["camera"] for v in views], [v["silhouette"] for v in views],
+                                               dilate_px)
+        return cache[index, dilate_px]
 
     def item(self, index: int, epoch: int) -> dict:
         rng = np.random.default_rng([self.seed, epoch, index])

@@ -21,7 +21,7 @@ import torch
 from recon.errors import FieldError, InputError
 from recon.pipeline import MethodField
 
-from .field import BodyBand, NeuralBodyField
+from .field import NeuralBodyField
 from .model import NeuralBody, rotation_matrix, to_body_frame
 
 __all__ = ["VideoReconstructor", "load"]
@@ -44,6 +44,30 @@ class VideoReconstructor:
     @property
     def band_m(self) -> float:
         return float(self.info.get("band_m", 0.1))
+
+    @property
+    def box_margin_m(self) -> float:
+        """Padding of the body's box the model was trained in (rays are sampled there)."""
+        return float(self.info.get("box_margin_m", self.band_m))
+
+    def region(self, video, frame: int, body: torch.Tensor):
+        """The frame's :class:`neuralbody.region.SampleRegion`, as in training: its kind
+        (models from before the hull know only the band), the band around ``body``
+        (V, 3) and the visual hull of the training cameras' masks of the frame."""
+        from recon.visual_hull import MaskHull
+
+        from .region import frame_region
+
+        kind = self.info.get("region", "band")
+        hull = None
+        if kind == "band+hull":
+            views = list(self.info.get("video_views", video.views))
+            masks = [(video.cameras[v], video.mask(frame, v)) for v in views]
+            masks = [(c, m) for c, m in masks if m.any()]  # views the subject left carve nothing
+            if not masks:
+                raise InputError(f"frame {frame}: the subject is outside every training camera ({views})")
+            hull = MaskHull([c for c, _ in masks], [m for _, m in masks], int(self.info.get("hull_dilate_px", 0)))
+        return frame_region(kind, body, self.band_m, hull)
 
     def frame_index(self, video, frame: int) -> int:
         """The model's latent index of video frame ``frame`` (its position in ``ims``)."""
@@ -68,10 +92,10 @@ class VideoReconstructor:
         R = rotation_matrix(Rh)
         body = (verts - Th) @ R
         volumes = self.model.encode(body, index)
-        band = BodyBand(body, self.band_m)
-        lo = verts.numpy().min(0) - self.band_m
-        hi = verts.numpy().max(0) + self.band_m
-        fld = NeuralBodyField(self.model, volumes, lambda p: to_body_frame(p, Rh, Th), band, lo, hi, level)
+        region = self.region(video, frame, body)
+        reach = max(self.band_m, self.box_margin_m)
+        lo, hi = verts.numpy().min(0) - reach, verts.numpy().max(0) + reach
+        fld = NeuralBodyField(self.model, volumes, lambda p: to_body_frame(p, Rh, Th), region, lo, hi, level)
         centres = [-(np.asarray(c.R).T @ np.asarray(c.t)) for c in (video.cameras[v] for v in video.views)]
 
         def colours(vertices: np.ndarray) -> np.ndarray:
@@ -86,7 +110,8 @@ class VideoReconstructor:
             rgb = (rgb / len(centres)).clamp(0, 1).numpy()
             return np.concatenate([(rgb * 255 + 0.5).astype(np.uint8), np.full((len(rgb), 1), 255, np.uint8)], 1)
 
-        record = {"video": str(video.root), "video_frame": frame, "density_level": level, "band_m": self.band_m}
+        record = {"video": str(video.root), "video_frame": frame, "density_level": level, "region": region.kind,
+                  "band_m": self.band_m}
         return MethodField(fld, colors=colours, frame="world (the video's cameras), metres", record=record,
                            seconds={"encode": time.perf_counter() - t0})
 
@@ -107,8 +132,8 @@ class VideoReconstructor:
         R = rotation_matrix(Rh)
         body = (torch.from_numpy(verts) - Th) @ R
         volumes = self.model.encode(body, index)
-        band = BodyBand(body, self.band_m)
-        lo, hi = body_box(verts, self.band_m)
+        region = self.region(video, frame, body)
+        lo, hi = body_box(verts, self.box_margin_m)
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         uv, _ = cam.project(corners)
         u0, v0 = np.clip(np.floor(uv.min(0)).astype(int), 0, [cam.width, cam.height])
@@ -126,9 +151,10 @@ class VideoReconstructor:
                 continue
             o, d, near, far, p = o[hit], d[hit], near[hit], far[hit], p[hit.numpy()]
             t = sample_depths(near, far, samples, stratified=False)
-            pts = ((o[:, None] + t[..., None] * d[:, None]).reshape(-1, 3) - Th) @ R
+            world = (o[:, None] + t[..., None] * d[:, None]).reshape(-1, 3)
+            pts = (world - Th) @ R
             dirs = (d @ R)[:, None].expand(-1, samples, -1).reshape(-1, 3)
-            keep = band.contains(pts)
+            keep = region.contains(world, pts)
             sigma, colour = pts.new_zeros(len(pts)), pts.new_zeros(len(pts), 3)
             if keep.any():
                 sigma[keep], colour[keep] = self.model.decode(volumes, pts[keep], dirs[keep], index)

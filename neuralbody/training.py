@@ -1,11 +1,13 @@
 """Training Neural Body on one subject's multi-view video, on the shared trainer.
 
-``recon train neuralbody VIDEO -o RUN``: every step takes one frame (rays from all of
-its training views; the sparse CNN runs once for it), samples each ray between its
-entry and exit of the body's box, evaluates only the samples within ``band_m`` of the
-posed body (:class:`neuralbody.field.BodyBand`; the rest are empty), composites them
-over a black background and fits the masked image (colour MSE) and the mask (opacity
-MSE, ``--mask-loss-weight``). Loop, run folder, resume and DDP are :mod:`recon.train`'s.
+``recon video train VIDEO -o RUN`` (or ``recon train neuralbody``): every step takes
+one frame (rays from all of its training views; the sparse CNN runs once for it),
+samples each ray between its entry and exit of the body's box, evaluates only the
+samples where the person can be (``--region``, :mod:`neuralbody.region`: near the
+posed body or inside the training views' visual hull; the rest are empty), composites
+them over a black background and fits the masked image (colour MSE), the mask (opacity
+MSE, ``--mask-loss-weight``) and, optionally, opaque-or-empty rays (opacity entropy,
+``--opacity-entropy-weight``). Loop, run folder, resume and DDP are :mod:`recon.train`'s.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from recon.errors import InputError
 from recon.train.config import TrainerConfig
 
 from .data import RayConfig
+from .region import REGION_KINDS, RegionKind
 
 __all__ = ["TrainConfig", "NeuralBodyTask", "train", "render_rays", "main"]
 
@@ -39,11 +42,19 @@ class TrainConfig:
     views: tuple[int, ...] = field(
         default=(), metadata={"help": "training cameras (default: splits.json's train_views, else every camera)"})
     samples_per_ray: int = field(default=64, metadata={"help": "stratified samples per ray inside the body's box"})
-    band_m: float = field(default=0.1, metadata={"help": "evaluate only samples within this distance (m) of the body"})
+    region: RegionKind = field(
+        default="band+hull",
+        metadata={"help": "samples the network evaluates: near the body or inside the training views' visual hull "
+                          "(band+hull), near the body only (band), or all (box: Neural Body's); the rest are empty"})
+    band_m: float = field(default=0.1, metadata={"help": "the band's reach (m) around the posed body"})
+    hull_dilate_px: int = field(default=3, metadata={"help": "grow the training masks by this many pixels for the hull"})
     lr: float = field(default=5e-4, metadata={"help": "Adam learning rate"})
     lr_final_fraction: float = field(
         default=0.1, metadata={"help": "the rate decays exponentially to this fraction of --lr over the run"})
-    mask_loss_weight: float = field(default=0.1, metadata={"help": "weight of the opacity-vs-mask MSE"})
+    mask_loss_weight: float = field(default=0.1, metadata={"help": "weight of the opacity-vs-mask MSE (0: off)"})
+    opacity_entropy_weight: float = field(
+        default=0.0, metadata={"help": "weight of the rays' opacity binary entropy, which favours opaque or empty "
+                                       "rays (0: off)"})
     rays: RayConfig = field(default_factory=RayConfig, metadata={"group": "rays"})
 
     def validate(self) -> None:
@@ -51,8 +62,13 @@ class TrainConfig:
         if self.samples_per_ray < 2 or not self.band_m > 0 or not self.lr > 0 or not 0 < self.lr_final_fraction <= 1:
             raise InputError(f"samples_per_ray >= 2, band_m > 0, lr > 0 and lr_final_fraction in (0, 1]: got "
                              f"{self.samples_per_ray}, {self.band_m}, {self.lr}, {self.lr_final_fraction}")
-        if not self.mask_loss_weight >= 0:
-            raise InputError(f"mask_loss_weight: expected a weight >= 0, got {self.mask_loss_weight}")
+        for name in ("mask_loss_weight", "opacity_entropy_weight"):
+            if not getattr(self, name) >= 0:
+                raise InputError(f"{name}: expected a weight >= 0, got {getattr(self, name)}")
+        if self.region not in REGION_KINDS:
+            raise InputError(f"region: expected one of {list(REGION_KINDS)}, got {self.region!r}")
+        if not isinstance(self.hull_dilate_px, int) or self.hull_dilate_px < 0:
+            raise InputError(f"hull_dilate_px: expected pixels >= 0, got {self.hull_dilate_px!r}")
         self.rays.validate()
 
     def main(self) -> int:
@@ -72,10 +88,10 @@ def _views(cfg: TrainConfig, root: Path) -> Optional[list[int]]:
     return None
 
 
-def render_rays(model, batch: dict, samples: int, band_m: float, *, stratified: bool, generator=None):
+def render_rays(model, batch: dict, samples: int, region, *, stratified: bool, generator=None):
     """Render a batch's rays for its frame: ``(Composite, evaluated share)``. Samples
-    outside the band around the body are empty and skip the network."""
-    from .field import BodyBand
+    outside ``region`` (a :class:`neuralbody.region.SampleRegion` of the frame, or a
+    callable ``verts_body -> SampleRegion``) are empty and skip the network."""
     from .model import rotation_matrix
     from .render import composite, sample_depths
 
@@ -83,17 +99,32 @@ def render_rays(model, batch: dict, samples: int, band_m: float, *, stratified: 
     R = rotation_matrix(batch["Rh"])
     verts_body = (batch["vertices"] - batch["Th"]) @ R
     t = sample_depths(near, far, samples, stratified=stratified, generator=generator)
-    pts = ((o[:, None, :] + t[..., None] * d[:, None, :]).reshape(-1, 3) - batch["Th"]) @ R
+    world = (o[:, None, :] + t[..., None] * d[:, None, :]).reshape(-1, 3)
+    pts = (world - batch["Th"]) @ R
     dirs = (d @ R)[:, None, :].expand(-1, samples, -1).reshape(-1, 3)
-    keep = BodyBand(verts_body, band_m).contains(pts)
-    sigma = pts.new_zeros(len(pts))
-    rgb = pts.new_zeros(len(pts), 3)
-    if keep.any():
-        s_in, c_in = model(verts_body, pts[keep], dirs[keep], int(batch["frame"]))
-        sigma = sigma.index_put((torch.nonzero(keep)[:, 0],), s_in.to(sigma.dtype))
-        rgb = rgb.index_put((torch.nonzero(keep)[:, 0],), c_in.to(rgb.dtype))
+    if callable(region):
+        region = region(verts_body)
+    keep = region.contains(world, pts)
+    if bool(keep.all()):  # nothing to skip (the "box" region): no scatter
+        s_all, c_all = model(verts_body, pts, dirs, int(batch["frame"]))
+        sigma, rgb = s_all.to(pts.dtype), c_all.to(pts.dtype)
+    else:
+        sigma = pts.new_zeros(len(pts))
+        rgb = pts.new_zeros(len(pts), 3)
+        if keep.any():
+            s_in, c_in = model(verts_body, pts[keep], dirs[keep], int(batch["frame"]))
+            index = (torch.nonzero(keep)[:, 0],)
+            sigma = sigma.index_put(index, s_in.to(sigma.dtype))
+            rgb = rgb.index_put(index, c_in.to(rgb.dtype))
     out = composite(sigma.reshape(t.shape), rgb.reshape(*t.shape, 3), t, far)
     return out, float(keep.float().mean())
+
+
+def binary_entropy(p: torch.Tensor, eps: float = 1e-4) -> torch.Tensor:
+    """Mean binary entropy (nats) of probabilities ``p``: 0 where each is 0 or 1, largest
+    at 0.5; pushes ray opacities to either side of the silhouette."""
+    p = p.clamp(eps, 1 - eps)
+    return -(p * torch.log(p) + (1 - p) * torch.log1p(-p)).mean()
 
 
 class NeuralBodyTask:
@@ -139,17 +170,34 @@ class NeuralBodyTask:
     def collate(self, items: list[dict]) -> list[dict]:
         return items  # frames differ in their ray counts: each is rendered on its own
 
+    def region(self, index: int):
+        """``verts_body -> SampleRegion`` of item ``index`` (the band needs the frame's body)."""
+        from .region import frame_region
+
+        hull = self.dataset().hull(index, self.cfg.hull_dilate_px) if self.cfg.region == "band+hull" else None
+        return lambda verts_body: frame_region(self.cfg.region, verts_body, self.cfg.band_m, hull)
+
+    def start_info(self) -> dict:
+        return {"skipped_views": self.dataset().skipped}
+
     def loss(self, model, batch: list[dict], device) -> tuple[torch.Tensor, dict[str, float]]:
         """The mean over the step's frames (``--batch-size`` frames a step) of colour MSE
-        plus the weighted opacity-vs-mask MSE."""
-        total, parts = 0.0, {"colour_mse": 0.0, "mask_mse": 0.0, "evaluated_share": 0.0}
+        plus the weighted opacity-vs-mask MSE and opacity entropy."""
+        total, parts = 0.0, {"colour_mse": 0.0, "mask_mse": 0.0, "opacity_entropy": 0.0, "evaluated_share": 0.0}
         for item in batch:
             item = {k: v.to(device) if torch.is_tensor(v) else v for k, v in item.items()}
-            out, share = render_rays(model, item, self.cfg.samples_per_ray, self.cfg.band_m, stratified=True)
+            out, share = render_rays(model, item, self.cfg.samples_per_ray, self.region(item["frame"]), stratified=True)
             colour = torch.mean((out.rgb.float() - item["rgb"]) ** 2)
             mask = torch.mean((out.opacity.float() - item["mask"]) ** 2)
-            total = total + (colour + self.cfg.mask_loss_weight * mask) / len(batch)
-            for k, v in (("colour_mse", colour), ("mask_mse", mask), ("evaluated_share", share)):
+            entropy = binary_entropy(out.opacity.float())
+            loss = colour
+            if self.cfg.mask_loss_weight:
+                loss = loss + self.cfg.mask_loss_weight * mask
+            if self.cfg.opacity_entropy_weight:
+                loss = loss + self.cfg.opacity_entropy_weight * entropy
+            total = total + loss / len(batch)
+            for k, v in (("colour_mse", colour), ("mask_mse", mask), ("opacity_entropy", entropy),
+                         ("evaluated_share", share)):
                 parts[k] += float(v.detach() if torch.is_tensor(v) else v) / len(batch)
         return total, parts
 
@@ -157,7 +205,7 @@ class NeuralBodyTask:
     def validate(self, model, device) -> dict[str, float]:
         """PSNR and opacity error of fixed rays (frame 0's item at epoch 0), deterministic samples."""
         batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in self.dataset().item(0, 0).items()}
-        out, share = render_rays(model, batch, self.cfg.samples_per_ray, self.cfg.band_m, stratified=False)
+        out, share = render_rays(model, batch, self.cfg.samples_per_ray, self.region(0), stratified=False)
         mse = float(torch.mean((out.rgb.float() - batch["rgb"]) ** 2))
         return {"psnr": -10 * math.log10(max(mse, 1e-12)),
                 "mask_mse": float(torch.mean((out.opacity.float() - batch["mask"]) ** 2)), "evaluated_share": share}
@@ -167,7 +215,8 @@ class NeuralBodyTask:
 
         save_model(path, model, self.model_cfg, vertices=self.vertex_count, frames=len(self.video.frames),
                    info={**info, "video": str(self.cfg.data), "video_frames": self.video.frames,
-                         "video_views": self.video.views, "band_m": self.cfg.band_m})
+                         "video_views": self.video.views, "region": self.cfg.region, "band_m": self.cfg.band_m,
+                         "hull_dilate_px": self.cfg.hull_dilate_px, "box_margin_m": self.cfg.rays.box_margin_m})
 
 
 def train(cfg: TrainConfig) -> dict:

@@ -46,7 +46,8 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
     "train": ("Train a method's model.", {
         name: (entry.train_command, entry.train_summary) for name, entry in METHODS.items()
     }),
-    "video": ("Reconstruct a person from a multi-view video (Neural Body; train with recon train neuralbody).", {
+    "video": ("Reconstruct a person from a multi-view video (Neural Body).", {
+        "train": (METHODS["neuralbody"].train_command, METHODS["neuralbody"].train_summary),
         "calibrate": ("neuralbody.commands:VideoCalibrateCommand",
                       "Choose a Neural Body model's density level by the silhouette IoU of its meshes in the training "
                       "views."),

@@ -1,20 +1,36 @@
-"""The reader of multi-view videos in the ZJU-MoCap layout, for any video method::
+"""The reader of multi-view videos, for any video method, in either of two layouts.
+
+The ZJU-MoCap layout (``annots.npy`` present)::
 
     DIR/annots.npy                 {"cams": {K, D, R, T (mm)}, "ims": [{"ims": [path per camera]}, ...]}
     DIR/<ims path>                 each frame's image of each camera, as annots.npy lists it
     DIR/mask/<ims path>.png        or mask_cihp/: the subject's mask (0/1 or 0/255)
+
+The EasyMocap layout (``intri.yml`` and ``extri.yml`` present; Neural Body's custom data)::
+
+    DIR/intri.yml                  OpenCV YAML: names (camera names), K_<name> (3, 3), dist_<name> (1, 5)
+    DIR/extri.yml                  Rot_<name> (3, 3) or R_<name> (3, 1) Rodrigues, T_<name> (3, 1) metres
+    DIR/images/<name>/<frame>.jpg  one folder per camera (.jpg, .jpeg or .png); frames are the sorted stems
+    DIR/mask/<name>/<frame>.png    or mask_cihp/: the subject's mask (0/1 or 0/255)
+
+and in both::
+
     DIR/vertices/<n>.npy           the posed body's vertices (V, 3), world metres, any V
     DIR/params/<n>.npy             {"Rh": (1, 3) axis-angle, "Th": (1, 3) m, ...}
 
-A real ZJU-MoCap download and ``recon synth video`` read the same way: a method needs
-posed vertices and ``Rh``/``Th``, never a body-model file. ``<n>`` is a frame's
-number: the stem of its first image when that is a number (ZJU-MoCap's convention),
-else its position in ``ims``. Cameras come with ``t`` in metres (converted once, in
-:func:`recon.camera_io.read_zju_annots`); images can be undistorted on reading.
+A real ZJU-MoCap download, an EasyMocap capture and ``recon synth video`` read the
+same way: a method needs posed vertices and ``Rh``/``Th``, never a body-model file.
+``<n>`` is a frame's number: the stem of its first image when that is a number
+(ZJU-MoCap's and EasyMocap's convention), else its position in the frames. Cameras
+come with ``t`` in metres (converted once, in :mod:`recon.camera_io`); EasyMocap's
+files carry no image size, so each camera takes its first image's. Images can be
+undistorted on reading.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
@@ -23,17 +39,26 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["VideoSet", "read_video_set", "read_trained_video", "MAX_BODY_EXTENT_M"]
+__all__ = ["VideoSet", "read_video_set", "read_trained_video", "MAX_BODY_EXTENT_M", "MAX_CAMERA_DISTANCE_M"]
 
 #: A body's vertices span less than this (m); more means millimetres, or no body.
 MAX_BODY_EXTENT_M = 5.0
+
+#: The cameras' median distance from the world origin is less than this (m); more means millimetres.
+MAX_CAMERA_DISTANCE_M = 100.0
+
+#: The image files of an EasyMocap camera folder (compared in lower case).
+EASYMOCAP_IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
 
 @dataclass
 class VideoSet:
     """A multi-view video: ``cameras`` (PinholeCamera, ``t`` in metres), the chosen
     ``views`` (camera indices) and ``frames`` (positions in ``ims``), and where each
-    frame's files are."""
+    frame's files are: ``ims[frame][camera]`` is an image's path under ``root``.
+    ``layout`` is ``"zju"`` (a mask is ``mask_dir/<ims path>.png``) or ``"easymocap"``
+    (``ims`` paths are ``images/<camera>/<frame><ext>``; a mask is
+    ``mask_dir/<camera>/<frame>.png``)."""
 
     root: Path
     cameras: list
@@ -41,6 +66,7 @@ class VideoSet:
     frames: list[int]
     views: list[int]
     mask_dir: Path
+    layout: str = "zju"
 
     def number(self, frame: int) -> int:
         """The frame's number ``<n>`` (the vertices and params file names)."""
@@ -51,7 +77,10 @@ class VideoSet:
         return self.root / self.ims[frame][view]
 
     def mask_path(self, frame: int, view: int) -> Path:
-        return (self.mask_dir / self.ims[frame][view]).with_suffix(".png")
+        rel = Path(self.ims[frame][view])
+        if self.layout == "easymocap":
+            rel = rel.relative_to("images")
+        return (self.mask_dir / rel).with_suffix(".png")
 
     def image(self, frame: int, view: int, undistort: bool = True) -> np.ndarray:
         """(H, W, 3) float32 RGB in [0, 1] (undistorted with the camera's D)."""
@@ -68,7 +97,8 @@ class VideoSet:
         path = self.mask_path(frame, view)
         m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
         if m is None:
-            raise InputError(f"mask {path}: missing or unreadable (expected {self.mask_dir.name}/<image path>.png "
+            where = "<camera>/<frame>.png" if self.layout == "easymocap" else "<image path>.png"
+            raise InputError(f"mask {path}: missing or unreadable (expected {self.mask_dir.name}/{where} "
                              f"for frame {frame}, camera {view})")
         self._check_size(m.shape, frame, view, "mask")
         m = m > 0
@@ -110,7 +140,8 @@ class VideoSet:
     def _check_size(self, shape, frame: int, view: int, what: str) -> None:
         cam = self.cameras[view]
         if tuple(shape) != (cam.height, cam.width):
-            raise InputError(f"{what} of frame {frame}, camera {view}: {shape[1]}x{shape[0]}, but annots.npy's camera "
+            source = f"its first image {self.ims[0][view]}" if self.layout == "easymocap" else "annots.npy's camera"
+            raise InputError(f"{what} of frame {frame}, camera {view}: {shape[1]}x{shape[0]}, but {source} "
                              f"is {cam.width}x{cam.height}")
 
     def _undistort(self, img: np.ndarray, view: int, nearest: bool = False) -> np.ndarray:
@@ -128,30 +159,20 @@ class VideoSet:
 
 def read_video_set(root: Path, frames: Optional[Sequence[int]] = None,
                    views: Optional[Sequence[int]] = None) -> VideoSet:
-    """Open a ZJU-MoCap-layout video: every camera and frame, or the ``frames``
+    """Open a multi-view video in the ZJU-MoCap layout (``annots.npy``) or the EasyMocap
+    layout (``intri.yml`` + ``extri.yml``): every camera and frame, or the ``frames``
     (positions in ``ims``) and ``views`` (camera indices) asked for. Checks up front that
     each chosen frame has an image and mask per chosen view, its vertices and params."""
-    from .camera_io import read_zju_annots
-
     root = Path(root)
-    annots = root / "annots.npy"
-    if not annots.is_file():
-        raise InputError(f"video {root}: no annots.npy (expected the ZJU-MoCap layout, as `recon synth video` writes)")
-    cameras, ims, size = read_zju_annots(annots)
-    if not cameras or not ims:
-        raise InputError(f"{annots}: lists {len(cameras)} cameras and {len(ims)} frames; expected some of each")
-    if any(len(f) != len(cameras) for f in ims):
-        bad = next(i for i, f in enumerate(ims) if len(f) != len(cameras))
-        raise InputError(f"{annots}: frame {bad} lists {len(ims[bad])} images for {len(cameras)} cameras")
-    if size is None:  # ZJU-MoCap stores no size: the first image says it
-        import dataclasses
-
-        import cv2
-
-        first = cv2.imread(str(root / ims[0][0]))
-        if first is None:
-            raise InputError(f"image {root / ims[0][0]}: missing or unreadable")
-        cameras = [dataclasses.replace(c, width=first.shape[1], height=first.shape[0]) for c in cameras]
+    yml = [n for n in ("intri.yml", "extri.yml") if (root / n).is_file()]
+    if (root / "annots.npy").is_file():
+        layout, (cameras, ims) = "zju", _read_zju(root)
+    elif len(yml) == 2:
+        layout, (cameras, ims) = "easymocap", _read_easymocap(root)
+    else:
+        found = f"; found {yml[0]} without {({'intri.yml', 'extri.yml'} - set(yml)).pop()}" if yml else ""
+        raise InputError(f"video {root}: no annots.npy (the ZJU-MoCap layout, as `recon synth video` writes) and no "
+                         f"intri.yml + extri.yml (the EasyMocap layout){found}")
     frames = list(range(len(ims))) if frames is None else [int(f) for f in frames]
     views = list(range(len(cameras))) if views is None else [int(v) for v in views]
     for name, chosen, n in (("frames", frames, len(ims)), ("views", views, len(cameras))):
@@ -161,17 +182,123 @@ def read_video_set(root: Path, frames: Optional[Sequence[int]] = None,
     mask_dir = next((root / d for d in ("mask", "mask_cihp") if (root / d).is_dir()), None)
     if mask_dir is None:
         raise InputError(f"video {root}: no mask/ or mask_cihp/ folder (expected the subject's masks)")
-    video = VideoSet(root, cameras, ims, frames, views, mask_dir)
+    video = VideoSet(root, cameras, ims, frames, views, mask_dir, layout)
     for f in frames:
         for v in views:
             for path, what in ((video.image_path(f, v), "image"), (video.mask_path(f, v), "mask")):
                 if not path.is_file():
-                    raise InputError(f"{what} {path}: missing (frame {f}, camera {v} in annots.npy)")
+                    raise InputError(f"{what} {path}: missing (frame {f}, camera {v})")
         for sub in ("vertices", "params"):
             path = root / sub / f"{video.number(f)}.npy"
             if not path.is_file():
                 raise InputError(f"{sub} {path}: missing for frame {f}")
     return video
+
+
+def _read_zju(root: Path) -> tuple[list, list[list[str]]]:
+    """ZJU-MoCap's cameras (sized by the first image when annots.npy stores no size)
+    and image paths per frame and camera."""
+    from .camera_io import read_zju_annots
+
+    annots = root / "annots.npy"
+    cameras, ims, size = read_zju_annots(annots)
+    if not cameras or not ims:
+        raise InputError(f"{annots}: lists {len(cameras)} cameras and {len(ims)} frames; expected some of each")
+    if any(len(f) != len(cameras) for f in ims):
+        bad = next(i for i, f in enumerate(ims) if len(f) != len(cameras))
+        raise InputError(f"{annots}: frame {bad} lists {len(ims[bad])} images for {len(cameras)} cameras")
+    if size is None:  # ZJU-MoCap stores no size: the first image says it
+        w, h = _image_size(root / ims[0][0])
+        cameras = [dataclasses.replace(c, width=w, height=h) for c in cameras]
+    return cameras, ims
+
+
+def _read_easymocap(root: Path) -> tuple[list, list[list[str]]]:
+    """EasyMocap's cameras in ``intri.yml``'s order (each sized by its first image) and
+    image paths ``images/<camera>/<frame><ext>`` per frame and camera."""
+    import cv2
+
+    from .camera_io import read_easymocap
+
+    try:
+        by_name = read_easymocap(root)
+    except (cv2.error, SystemError) as e:  # a malformed file: OpenCV raises either, the cause inside SystemError
+        raise InputError(_yaml_error(root, e)) from None
+    names = list(by_name)
+    distance = float(np.median([np.linalg.norm(c.center) for c in by_name.values()]))
+    if distance > MAX_CAMERA_DISTANCE_M:
+        raise InputError(f"{root / 'extri.yml'}: the cameras lie a median {distance:.0f} units from the origin; "
+                         f"T looks like millimetres; EasyMocap's extri.yml stores metres (divide T by 1000)")
+    files = {n: _camera_images(root, n) for n in names}
+    stems = set().union(*files.values())
+    for n in names:
+        if len(files[n]) != len(stems):
+            lacks = _frame_order(stems - set(files[n]))
+            raise InputError(f"camera {n!r}: images/{n}/ has images of {len(files[n])} of the cameras' "
+                             f"{len(stems)} frames; it lacks frame {lacks[0]}"
+                             f"{f' (and {len(lacks) - 1} more)' if len(lacks) > 1 else ''}; every camera needs "
+                             f"an image of every frame")
+    ims = [[f"images/{n}/{files[n][s]}" for n in names] for s in _frame_order(stems)]
+    cameras = []
+    for c, n in enumerate(names):
+        w, h = _image_size(root / ims[0][c])
+        cameras.append(dataclasses.replace(by_name[n], width=w, height=h))
+    return cameras, ims
+
+
+def _yaml_error(root: Path, error: Exception) -> str:
+    """The message for OpenCV failing to read ``intri.yml`` or ``extri.yml``: which file, and why."""
+    import cv2
+
+    def reason(e: BaseException) -> str:
+        e = e.__cause__ if isinstance(e, SystemError) and e.__cause__ is not None else e
+        where = re.search(r"\((\d+)\): (.+)$", str(getattr(e, "func", "")))  # the parser's "<file>(<line>): why"
+        if where:
+            return f"line {where[1]}: {where[2]}"
+        lines = str(e).strip().splitlines()
+        return lines[-1] if lines else type(e).__name__
+
+    for name in ("intri.yml", "extri.yml"):
+        try:
+            cv2.FileStorage(str(root / name), cv2.FILE_STORAGE_READ).release()
+        except (cv2.error, SystemError) as e:
+            return f"{root / name}: not readable as OpenCV FileStorage YAML ({reason(e)})"
+    return f"{root}: intri.yml or extri.yml holds a camera entry OpenCV cannot read ({reason(error)})"
+
+
+def _camera_images(root: Path, name: str) -> dict[str, str]:
+    """``images/<name>/``'s image file names by stem (the frame)."""
+    folder = root / "images" / name
+    if not folder.is_dir():
+        raise InputError(f"camera {name!r}: no folder {folder} (expected EasyMocap's images/<camera>/<frame>.jpg "
+                         f"for every camera in intri.yml's names)")
+    files: dict[str, str] = {}
+    for p in sorted(folder.iterdir()):
+        if p.is_file() and p.suffix.lower() in EASYMOCAP_IMAGE_SUFFIXES:
+            if p.stem in files:
+                raise InputError(f"camera {name!r}: frame {p.stem} has two images in {folder} "
+                                 f"({files[p.stem]} and {p.name}); expected one")
+            files[p.stem] = p.name
+    if not files:
+        raise InputError(f"camera {name!r}: no images in {folder} (expected "
+                         f"{', '.join(EASYMOCAP_IMAGE_SUFFIXES)} files named by frame)")
+    return files
+
+
+def _frame_order(stems) -> list[str]:
+    """Frame stems in order: by number when every stem is one, else by name."""
+    numeric = all(s.isdigit() for s in stems)
+    return sorted(stems, key=lambda s: (int(s), s) if numeric else s)
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image file."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"image {path}: missing or unreadable")
+    return img.shape[1], img.shape[0]
 
 
 def read_trained_video(info: dict, video: Optional[Path] = None, *, all_cameras: bool = False) -> VideoSet:

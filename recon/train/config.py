@@ -30,7 +30,7 @@ CHECKPOINT_FORMAT = "recon-train-checkpoint/1"
 #: logging, validation and checkpoint cadences included (they shape the run's record),
 #: must stay as the run started.
 RESUME_EXEMPT: frozenset[str] = frozenset(
-    {"output", "resume", "force", "stop_after", "progress", "threads", "workers", "device"}
+    {"output", "resume", "force", "stop_after", "progress", "threads", "workers", "device", "snapshot_every"}
 )
 
 
@@ -67,6 +67,11 @@ class TrainerConfig:
         default=250,
         metadata={"help": "write checkpoint.pt and the model file every N steps (and at the last step of each invocation)"},
     )
+    snapshot_every: Optional[int] = field(
+        default=None,
+        metadata={"help": "also keep the model file of every N-th step as snapshots/step_<N>.safetensors (its info "
+                          "says the training seconds so far), e.g. to chart accuracy against training time"},
+    )
     stop_after: Optional[int] = field(
         default=None,
         metadata={"help": "end this invocation after N steps, checkpointed (continue with --resume), e.g. for job "
@@ -93,8 +98,10 @@ class TrainerConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise InputError(f"{name}: expected an integer >= 0, got {value!r}")
-        if self.stop_after is not None and (not isinstance(self.stop_after, int) or self.stop_after < 1):
-            raise InputError(f"stop_after: expected a positive step count or None, got {self.stop_after!r}")
+        for name in ("stop_after", "snapshot_every"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
+                raise InputError(f"{name}: expected a positive step count or None, got {value!r}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise InputError(f"device: expected 'auto', 'cpu' or 'cuda', got {self.device!r}")
         if self.cpu_amp not in ("off", "bfloat16", "float16"):

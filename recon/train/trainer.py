@@ -10,6 +10,8 @@ Run folder ``RUN`` (rank 0 writes):
 * ``train_config.json``: ``{"format", "trainer", "task"}``, written once when the run starts;
 * ``checkpoint.pt``: the training state (:mod:`recon.train.checkpoint`);
 * the method's model file (``task.save_model``, e.g. ``model.safetensors``);
+* ``snapshots/step_<N>.safetensors`` with ``--snapshot-every N``: the model file at those
+  steps, its info holding ``train_seconds`` (time in training steps so far);
 * ``metrics.jsonl``: one JSON line per event (``start``, ``train``, ``val``, ``end``,
   ``diverged``), appended to on ``--resume``.
 """
@@ -36,10 +38,19 @@ from .config import RESUME_EXEMPT, RUN_FORMAT, TrainerConfig
 from .errors import TrainingDiverged
 from .task import ItemSource, TrainTask
 
-__all__ = ["train", "resolve_device", "step_items", "config_differences", "MODEL_FILE"]
+__all__ = ["train", "resolve_device", "step_items", "config_differences", "MODEL_FILE", "SNAPSHOT_DIR"]
 
 #: The model file's name in the run folder (what ``task.save_model`` is given).
 MODEL_FILE = "model.safetensors"
+#: Where ``--snapshot-every`` keeps ``step_<N>.safetensors`` in the run folder.
+SNAPSHOT_DIR = "snapshots"
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory so far (MiB; Linux reports KiB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def resolve_device(name: str = "auto") -> torch.device:
@@ -324,6 +335,7 @@ def _train(task: TrainTask, cfg: TrainerConfig, device: torch.device, rank: int,
     autocast_on, autocast_dtype, scaler_on = _amp(cfg, device)
     scaler = torch.amp.GradScaler(device.type, enabled=scaler_on)
     step, scores, running = 0, {}, _Running()
+    train_seconds = 0.0  # time in training steps, over every invocation of the run (no validation, no writing)
     if state is not None:
         try:
             net.load_state_dict(state["model"])
@@ -334,6 +346,7 @@ def _train(task: TrainTask, cfg: TrainerConfig, device: torch.device, rank: int,
         if scaler_on and state["scaler"]:  # a run moved between devices keeps a fresh scaler
             scaler.load_state_dict(state["scaler"])
         step, scores, running = int(state["step"]), dict(state["val"]), _Running(state["running"])
+        train_seconds = float(state.get("train_seconds", 0.0))
     stop_at = cfg.steps if cfg.stop_after is None else min(cfg.steps, step + cfg.stop_after)
     if step >= stop_at:  # a complete run resumed: nothing to do, nothing written
         return scores
@@ -372,6 +385,7 @@ def _train(task: TrainTask, cfg: TrainerConfig, device: torch.device, rank: int,
             if device.type == "cuda" and state["rng"].get("cuda") is not None:
                 torch.cuda.set_rng_state(state["rng"]["cuda"], device)
         model.train()
+        t_step = time.perf_counter()
         for batch in loader:
             lr = float(task.learning_rate(step))
             for g in opt.param_groups:
@@ -400,6 +414,7 @@ def _train(task: TrainTask, cfg: TrainerConfig, device: torch.device, rank: int,
             scaler.update()
             step += 1
             steps_line += 1
+            train_seconds += time.perf_counter() - t_step
             running.add(loss_mean, part_means)
             if bar is not None:
                 bar.update(1)
@@ -413,8 +428,9 @@ def _train(task: TrainTask, cfg: TrainerConfig, device: torch.device, rank: int,
                     now = time.perf_counter()
                     parts_mean = {k: v / running.steps for k, v in running.parts.items()}
                     _log(log, _merge({"event": "train", "step": step, "loss": running.loss / running.steps,
-                                      "lr": lr, "seconds": now - t0,
-                                      "steps_per_second": steps_line / max(now - t_line, 1e-9)},
+                                      "lr": lr, "seconds": now - t0, "train_seconds": train_seconds,
+                                      "steps_per_second": steps_line / max(now - t_line, 1e-9),
+                                      "peak_rss_mb": _peak_rss_mb()},
                                      parts_mean, "loss part names"))
                     t_line, steps_line = now, 0
                 running = _Running()
@@ -429,12 +445,17 @@ def _train(task: TrainTask, cfg: TrainerConfig, device: torch.device, rank: int,
                     "model": net.state_dict(), "optimizer": opt.state_dict(), "scaler": scaler.state_dict(),
                     "rng": {"cpu": torch.get_rng_state(),
                             "cuda": torch.cuda.get_rng_state(device) if device.type == "cuda" else None},
-                    "val": dict(scores), "running": running.state(),
+                    "val": dict(scores), "running": running.state(), "train_seconds": train_seconds,
                 })
-                task.save_model(out / MODEL_FILE, net, {"step": step, "val": dict(scores),
+                task.save_model(out / MODEL_FILE, net, {"step": step, "val": dict(scores), "train_seconds": train_seconds,
                                                         "train_command": " ".join(sys.argv)})
+            if rank == 0 and cfg.snapshot_every and step % cfg.snapshot_every == 0:
+                snapshot = prepare_output_folder(out / SNAPSHOT_DIR) / f"step_{step:06d}.safetensors"
+                task.save_model(snapshot, net, {"step": step, "val": dict(scores), "train_seconds": train_seconds,
+                                                "train_command": " ".join(sys.argv)})
             if last:
                 break
+            t_step = time.perf_counter()
         if bar is not None:
             bar.close()
             bar = None

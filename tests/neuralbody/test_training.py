@@ -118,3 +118,56 @@ def test_bad_training_inputs_are_named(tiny_video, tmp_path):
         NeuralBodyTask(TrainConfig(data=tiny_video, trainer=trainer, views=(0, 9)))
     with pytest.raises(InputError, match="no annots.npy"):
         NeuralBodyTask(TrainConfig(data=tmp_path, trainer=trainer))
+
+
+def test_a_view_the_subject_left_is_skipped_and_a_frame_it_left_everywhere_refused(tiny_video, tmp_path):
+    import shutil
+
+    import cv2
+
+    from neuralbody.data import RayConfig, VideoRays
+    from recon.errors import InputError
+    from recon.video_set import read_video_set
+
+    root = tmp_path / "video"
+    shutil.copytree(tiny_video, root)
+    video = read_video_set(root)
+    blank = lambda f, v: cv2.imwrite(str(video.mask_path(f, v)), np.zeros((64, 64), np.uint8))
+    blank(1, 2)
+    rays = VideoRays(read_video_set(root), RayConfig(rays_per_step=64, edge_px=1))
+    assert rays.skipped == [{"frame": 1, "camera": 2, "reason": "empty mask"}]
+    assert len(rays.frames[1]["views"]) == 3 and len(rays.frames[0]["views"]) == 4
+    item = rays.item(1, 0)
+    assert len(item["rgb"]) > 0 and rays.hull(1, 0).masks.__len__() == 3
+    for v in range(4):
+        blank(1, v)
+    with pytest.raises(InputError, match=r"frame 1: the subject is outside every training camera"):
+        VideoRays(read_video_set(root), RayConfig(rays_per_step=64, edge_px=1))
+
+
+def test_the_region_decides_which_samples_reach_the_network(tiny_video, tiny_run):
+    """band+hull evaluates at least what band does and less than box (every sample);
+    where the network is not asked the density is zero, so a ray's opacity
+    (1 - exp(-its optical depth)) can only grow with the region."""
+    from neuralbody import load
+    from neuralbody.data import RayConfig, VideoRays
+    from neuralbody.region import frame_region
+    from neuralbody.training import binary_entropy, render_rays
+    from recon.video_set import read_video_set
+
+    run, _ = tiny_run
+    model = load(run / "model.safetensors").model.eval()
+    rays = VideoRays(read_video_set(tiny_video), RayConfig(rays_per_step=256, edge_px=1))
+    batch = rays.item(0, 0)
+    hull = rays.hull(0, 1)
+    shares, outs = {}, {}
+    with torch.no_grad():
+        for kind in ("band", "band+hull", "box"):
+            region = lambda verts: frame_region(kind, verts, 0.1, hull)
+            outs[kind], shares[kind] = render_rays(model, batch, 16, region, stratified=False)
+    assert 0 < shares["band"] <= shares["band+hull"] < shares["box"] == 1.0
+    assert (outs["band+hull"].opacity >= outs["band"].opacity - 1e-6).all()
+    assert (outs["box"].opacity >= outs["band+hull"].opacity - 1e-6).all()
+    # the entropy regulariser: zero at 0 and 1, largest at 0.5
+    p = torch.tensor([0.0, 1.0, 0.5])
+    assert binary_entropy(p[:2]) < 2e-3 and binary_entropy(p[2:]) == pytest.approx(np.log(2))

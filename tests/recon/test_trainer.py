@@ -447,3 +447,39 @@ def _main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(_main())
+
+
+def _info(path: Path) -> dict:
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as fh:
+        return json.loads(fh.metadata()["info"])
+
+
+def test_snapshots_keep_the_model_of_every_nth_step_with_its_training_time(tmp_path):
+    """--snapshot-every keeps step_<N>.safetensors whose weights are the model at step N
+    (a run stopped there saves the same ones) and whose training time grows; turning it
+    on for a resume is allowed (it changes nothing of the training)."""
+    from safetensors.torch import load_file
+
+    run = tmp_path / "run"
+    train(ToyTask(), _cfg(run, stop_after=6, snapshot_every=3))
+    train(ToyTask(), _cfg(run, resume=True, snapshot_every=4))
+    names = sorted(p.name for p in (run / "snapshots").iterdir())
+    assert names == ["step_000003.safetensors", "step_000006.safetensors", "step_000008.safetensors",
+                     "step_000012.safetensors"]
+    infos = [_info(run / "snapshots" / n) for n in names]
+    assert [i["step"] for i in infos] == [3, 6, 8, 12]
+    seconds = [i["train_seconds"] for i in infos]
+    assert all(0 < a < b for a, b in zip(seconds, seconds[1:])), seconds
+    # the snapshot at step 6 is the model a run stopped at step 6 saves
+    other = tmp_path / "other"
+    train(ToyTask(), _cfg(other, stop_after=6))
+    a, b = load_file(str(run / "snapshots" / "step_000006.safetensors")), load_file(str(other / "model.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    # the training time carries over the resume and train lines report peak memory
+    assert _info(run / "model.safetensors")["train_seconds"] == seconds[-1]
+    lines = [r for r in _log(run) if r["event"] == "train"]
+    assert all(r["peak_rss_mb"] > 0 and r["train_seconds"] > 0 for r in lines)
+    with pytest.raises(InputError, match="snapshot_every"):
+        _cfg(tmp_path / "bad", snapshot_every=0).validate()
