@@ -13,6 +13,7 @@ from .bench_compare import BenchCompareConfig
 from .bench_digitize import BenchDigitizeConfig
 from .bench_eval import BenchEvalConfig
 from .bench_video import BenchVideoConfig
+from .bench_video_curve import BenchVideoCurveConfig
 from .calibrate import CalibrateConfig
 from .datasets import SingleImageSetConfig
 from .metrics import EvalConfig
@@ -266,3 +267,13 @@ class BenchVideoCommand(BenchVideoConfig):
         from .bench_video import run_bench_video
 
         return run_bench_video(self)
+
+
+@dataclass
+class BenchVideoCurveCommand(BenchVideoCurveConfig):
+    """Benchmark a video model's accuracy against its training time, snapshot by snapshot (JSON + PNG chart)."""
+
+    def main(self) -> int:
+        from .bench_video_curve import run_bench_video_curve
+
+        return run_bench_video_curve(self)

@@ -53,7 +53,7 @@ def positional_encoding(x: torch.Tensor, octaves: int) -> torch.Tensor:
     if octaves == 0:
         return x
     f = (2.0 ** torch.arange(octaves, dtype=x.dtype, device=x.device)) * math.pi
-    a = (x[:, None, :] * f[None, :, None]).reshape(len(x), -1)
+    a = (x[:, None, :] * f[None, :, None]).reshape(len(x), octaves * x.shape[1])
     return torch.cat([x, torch.sin(a), torch.cos(a)], 1)
 
 

@@ -36,7 +36,8 @@ class TrainConfig:
 
     data: Path = field(metadata={"help": "the video (ZJU-MoCap layout, e.g. recon synth video)", "positional": True,
                                  "metavar": "VIDEO"})
-    trainer: TrainerConfig = field(metadata={"group": "run"})
+    # one frame a step, as Neural Body trains on one image a step
+    trainer: TrainerConfig = field(metadata={"group": "run", "defaults": {"batch_size": 1}})
     config: Literal["cpu", "paper"] = field(default="cpu", metadata={"help": "named model config"})
     frames: tuple[int, ...] = field(default=(), metadata={"help": "frames to train on (default: every frame)"})
     views: tuple[int, ...] = field(
@@ -111,11 +112,11 @@ def render_rays(model, batch: dict, samples: int, region, *, stratified: bool, g
     else:
         sigma = pts.new_zeros(len(pts))
         rgb = pts.new_zeros(len(pts), 3)
-        if keep.any():
-            s_in, c_in = model(verts_body, pts[keep], dirs[keep], int(batch["frame"]))
-            index = (torch.nonzero(keep)[:, 0],)
-            sigma = sigma.index_put(index, s_in.to(sigma.dtype))
-            rgb = rgb.index_put(index, c_in.to(rgb.dtype))
+        # the network runs even on no samples, so that the loss always has a graph
+        s_in, c_in = model(verts_body, pts[keep], dirs[keep], int(batch["frame"]))
+        index = (torch.nonzero(keep)[:, 0],)
+        sigma = sigma.index_put(index, s_in.to(sigma.dtype))
+        rgb = rgb.index_put(index, c_in.to(rgb.dtype))
     out = composite(sigma.reshape(t.shape), rgb.reshape(*t.shape, 3), t, far)
     return out, float(keep.float().mean())
 

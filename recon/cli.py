@@ -71,6 +71,12 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         "video": ("eval.commands:BenchVideoCommand",
                   "Benchmark a video model's meshes and held-out renderings against GT, with the body and visual-hull "
                   "baselines (JSON)."),
+        "video-curve": ("eval.commands:BenchVideoCurveCommand",
+                        "Benchmark a video model's accuracy against its training time, snapshot by snapshot (JSON + PNG "
+                        "chart)."),
+        "video-step": ("neuralbody.bench_step:BenchVideoStepCommand",
+                       "Benchmark the cost of a Neural Body training step by config and sample region, side by side "
+                       "(JSON)."),
         "compare": ("eval.commands:BenchCompareCommand",
                     "Compare two benchmark records view by view: paired differences of each metric (JSON)."),
     }),

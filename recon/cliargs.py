@@ -37,22 +37,32 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, group_title: str | None = None) -> None:
-    """Add one flag per field of the dataclass ``cls`` (recursing into dataclass fields)."""
+def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, group_title: str | None = None,
+                            defaults: dict | None = None) -> None:
+    """Add one flag per field of the dataclass ``cls`` (recursing into dataclass fields).
+    A dataclass field's ``metadata["defaults"]`` (field name → value) overrides the
+    nested class's defaults, e.g. a method's own batch size for the shared trainer's."""
     hints = get_type_hints(cls)
     target = parser.add_argument_group(group_title) if group_title else parser
+    defaults = defaults or {}
+    unknown = set(defaults) - {f.name for f in dataclasses.fields(cls)}
+    if unknown:
+        raise TypeError(f"defaults for {cls.__name__}: no fields {sorted(unknown)}")
     for f in dataclasses.fields(cls):
         if not f.init:
             continue
         tp, optional = _unwrap_optional(hints[f.name])
         if dataclasses.is_dataclass(tp):
-            add_dataclass_arguments(parser, tp, group_title=f.metadata.get("group") or describe(tp) or tp.__name__)
+            add_dataclass_arguments(parser, tp, group_title=f.metadata.get("group") or describe(tp) or tp.__name__,
+                                    defaults=f.metadata.get("defaults"))
             continue
         meta = dict(f.metadata)
         help_text = meta.get("help", "")
         names = [meta.get("flag", _flag(f.name)), *meta.get("aliases", ())]
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         default = None if required else (f.default if f.default is not dataclasses.MISSING else f.default_factory())
+        if f.name in defaults:
+            required, default = False, defaults[f.name]
         kwargs: dict[str, Any] = {"dest": f.name, "help": help_text}
         if meta.get("positional"):
             names = [f.name]

@@ -27,7 +27,7 @@ def tiny_run(tiny_video, tmp_path_factory):
     run = tmp_path_factory.mktemp("nbrun") / "run"
     cfg = TrainConfig(data=tiny_video, trainer=TrainerConfig(output=run, steps=40, batch_size=1, log_every=10,
                                                              val_every=20, checkpoint_every=40, progress=False,
-                                                             threads=2),
+                                                             threads=2, snapshot_every=20),
                       samples_per_ray=16, lr=3e-3)
     cfg.rays.rays_per_step, cfg.rays.edge_px = 128, 1
     return run, train(cfg)
@@ -168,6 +168,45 @@ def test_the_region_decides_which_samples_reach_the_network(tiny_video, tiny_run
     assert 0 < shares["band"] <= shares["band+hull"] < shares["box"] == 1.0
     assert (outs["band+hull"].opacity >= outs["band"].opacity - 1e-6).all()
     assert (outs["box"].opacity >= outs["band+hull"].opacity - 1e-6).all()
+    # a region with no sample in it renders nothing, and the loss still has a graph
+    class Nothing:
+        def contains(self, world, body):
+            return torch.zeros(len(world), dtype=torch.bool)
+
+    model.train()
+    out, share = render_rays(model, batch, 8, Nothing(), stratified=True)
+    assert share == 0 and (out.opacity == 0).all() and out.rgb.sum().requires_grad
     # the entropy regulariser: zero at 0 and 1, largest at 0.5
     p = torch.tensor([0.0, 1.0, 0.5])
     assert binary_entropy(p[:2]) < 2e-3 and binary_entropy(p[2:]) == pytest.approx(np.log(2))
+
+
+def test_the_curve_scores_every_snapshot_against_training_time(tiny_run, tmp_path):
+    from recon.cli import main
+
+    run, _ = tiny_run
+    out = tmp_path / "curve"
+    assert main(["bench", "video-curve", str(run), "--frames", "0", "--resolution", "24", "--calibration-resolution",
+                 "24", "--output-dir", str(out)]) == 0
+    rec = json.loads((out / "bench_video_curve.json").read_text())
+    rows = rec["rows"]
+    assert [r["step"] for r in rows] == [20, 40]  # the snapshots (the final model is the last one)
+    minutes = [r["train_minutes"] for r in rows]
+    assert 0 < minutes[0] < minutes[1]
+    assert all(np.isfinite(r["chamfer_cm"]) and r["density_level"] > 0 for r in rows)
+    assert rec["view"] is None and rows[0]["psnr_image"] is None  # the tiny clip holds no camera out
+    assert rec["naked_body"]["chamfer_cm"] > 0 and (out / "bench_video_curve.png").stat().st_size > 0
+    assert main(["bench", "video-curve", str(tmp_path), "--output-dir", str(tmp_path / "none")]) == 2  # no run
+
+
+def test_the_step_benchmark_times_configs_and_regions_side_by_side(tiny_video, tmp_path):
+    from recon.cli import main
+
+    out = tmp_path / "step"
+    assert main(["bench", "video-step", str(tiny_video), "--configs", "cpu", "--regions", "band", "box", "--frames",
+                 "0", "--steps", "1", "--rays-per-step", "64", "--samples-per-ray", "8", "--edge-px", "1", "--output-dir",
+                 str(out)]) == 0
+    rows = {r["region"]: r for r in json.loads((out / "bench_video_step.json").read_text())["rows"]}
+    assert rows["box"]["evaluated_share"] == 1.0 and 0 < rows["band"]["evaluated_share"] < 1
+    assert rows["box"]["speedup_vs_box"] == 1.0 and rows["band"]["speedup_vs_paper"] is None
+    assert main(["bench", "video-step", str(tiny_video), "--regions", "sphere", "--output-dir", str(out)]) == 2

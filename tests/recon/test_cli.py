@@ -37,6 +37,45 @@ def test_help_shows_each_default_and_an_empty_one_as_none():
     assert "names to keep (default: none)" in text and "sizes (default: 2 3)" in text
 
 
+def test_a_nested_config_takes_the_defaults_its_field_names():
+    """A method's command can give the shared trainer its own defaults (Neural Body: one
+    frame a step), which a flag still overrides; a default for no field is refused."""
+    import argparse
+    from dataclasses import dataclass, field
+
+    import pytest
+
+    from recon.cliargs import add_dataclass_arguments, dataclass_from_args
+
+    @dataclass
+    class Inner:
+        batch_size: int = field(default=4, metadata={"help": "items"})
+        seed: int = 0
+
+    @dataclass
+    class Outer:
+        inner: Inner = field(metadata={"defaults": {"batch_size": 1}})
+
+    @dataclass
+    class Plain:
+        inner: Inner
+
+    def parse(cls, argv):
+        parser = argparse.ArgumentParser()
+        add_dataclass_arguments(parser, cls)
+        return dataclass_from_args(cls, parser.parse_args(argv))
+
+    assert parse(Outer, []).inner == Inner(batch_size=1) and parse(Plain, []).inner == Inner(batch_size=4)
+    assert parse(Outer, ["--batch-size", "3"]).inner.batch_size == 3
+
+    @dataclass
+    class Wrong:
+        inner: Inner = field(metadata={"defaults": {"batch": 1}})
+
+    with pytest.raises(TypeError, match=r"no fields \['batch'\]"):
+        parse(Wrong, [])
+
+
 def test_verb_summaries_are_the_command_docstrings():
     """recon --help lists each verb by a summary written in the CLI's table, so that it
     imports nothing; the table must say what the class itself says."""
