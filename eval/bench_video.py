@@ -66,6 +66,9 @@ class BenchVideoConfig:
     frames: tuple[int, ...] = field(default=(), metadata={"help": "frames to score (default: every trained one)"})
     resolution: int = field(default=256, metadata={"help": "extraction resolution of the method's meshes"})
     hull_voxel_m: float = field(default=0.005, metadata={"help": "grid spacing (m) of the visual-hull baselines"})
+    views: tuple[int, ...] = field(
+        default=(), metadata={"help": "cameras to render and score (default: every held-out one); fixed ones "
+                                      "compare models trained on other cameras"})
     samples: int = field(default=64, metadata={"help": "samples per ray when rendering held-out cameras"})
     output_dir: Path = field(default=Path("out/bench_video"), metadata={"help": "folder for bench_video.json"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
@@ -92,6 +95,12 @@ def run_bench_video(cmd: BenchVideoConfig) -> int:
     root = video.root
     train_views = list(rec.info.get("video_views", range(len(video.cameras))))
     held_out = [v for v in range(len(video.cameras)) if v not in train_views]
+    if cmd.views:
+        bad = [v for v in cmd.views if not 0 <= v < len(video.cameras) or v in train_views]
+        if bad:
+            raise InputError(f"views: expected held-out cameras of the clip (not {train_views}, which the model "
+                             f"trained on; 0..{len(video.cameras) - 1}), got {bad}")
+        held_out = list(cmd.views)
     frames = list(cmd.frames) or video.frames
     metrics = EvalConfig()
     post = PostConfig(keep_largest=True)
