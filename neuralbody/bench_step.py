@@ -57,7 +57,7 @@ def run_bench_video_step(cmd: BenchVideoStepCommand) -> int:
     from .data import RayConfig, VideoRays
     from .model import NeuralBody
     from .region import frame_region
-    from .training import _views, render_rays
+    from .training import render_rays, training_views
 
     bad = [r for r in cmd.regions if r not in REGION_KINDS]
     if bad or not cmd.regions:
@@ -70,7 +70,7 @@ def run_bench_video_step(cmd: BenchVideoStepCommand) -> int:
     if cmd.threads:
         torch.set_num_threads(cmd.threads)
     root = Path(cmd.video)
-    video = read_video_set(root, list(cmd.frames), list(cmd.views) or _views(cmd, root))
+    video = read_video_set(root, list(cmd.frames), list(cmd.views) or training_views(cmd, root))
     rays = VideoRays(video, RayConfig(rays_per_step=cmd.rays_per_step, edge_px=cmd.edge_px), seed=0)
     vertex_count = len(video.vertices(video.frames[0]))
     warm = len(rays)  # one untimed step per frame: each frame's voxel sites and rule books are built once

@@ -27,7 +27,7 @@ from recon.train.config import TrainerConfig
 from .data import RayConfig
 from .region import REGION_KINDS, RegionKind
 
-__all__ = ["TrainConfig", "NeuralBodyTask", "train", "render_rays", "main"]
+__all__ = ["TrainConfig", "NeuralBodyTask", "train", "render_rays", "training_views", "binary_entropy", "main"]
 
 
 @dataclass
@@ -77,7 +77,8 @@ class TrainConfig:
         return 0
 
 
-def _views(cfg: TrainConfig, root: Path) -> Optional[list[int]]:
+def training_views(cfg, root: Path) -> Optional[list[int]]:
+    """``cfg.views``, else the video's ``splits.json`` ``train_views``, else None (every camera)."""
     if cfg.views:
         return list(cfg.views)
     splits = root / "splits.json"
@@ -142,7 +143,7 @@ class NeuralBodyTask:
 
         self.model_cfg = named_config(cfg.config)
         root = Path(cfg.data)
-        self.video = read_video_set(root, list(cfg.frames) or None, _views(cfg, root))
+        self.video = read_video_set(root, list(cfg.frames) or None, training_views(cfg, root))
         self.vertex_count = len(self.video.vertices(self.video.frames[0]))
 
     def config_record(self) -> dict:
