@@ -53,7 +53,8 @@ class BenchDigitizeConfig:
                           "measure a sloppy matte"},
     )
     dense_images: int = field(default=2, metadata={"help": "also extract the first N images densely (slow) for the ratio"})
-    device: str = field(default="cpu", metadata={"help": "cpu or cuda"})
+    device: Literal["auto", "cpu", "cuda"] = field(
+        default="cpu", metadata={"help": "where the network runs (auto: CUDA when torch sees a GPU)"})
     keep_meshes: bool = field(default=False, metadata={"help": "write each mesh to OUTPUT_DIR/meshes"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
 
@@ -129,7 +130,9 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     if cmd.mask_source not in MASK_SOURCES:
         raise InputError(f"mask_source: expected {', '.join(MASK_SOURCES)}, got {cmd.mask_source!r}")
     method = load_method(cmd.method, "image")
-    rec = method.load(cmd.checkpoint, cmd.device)
+    from recon.train import resolve_device
+
+    rec = method.load(cmd.checkpoint, resolve_device(cmd.device))
     eval_cfg = EvalConfig()
     gts: dict = {}
     rows, inference = [], None

@@ -52,7 +52,7 @@ import torch
 from recon.camera import OrthographicCamera
 from recon.errors import InputError
 from recon.field import Bounds, Field, FieldKind
-from recon.image import LoadedImage, load_subject
+from recon.image import MAX_IMAGE_PIXELS, LoadedImage, load_subject
 from recon.pipeline import MeshResult, MethodField, field_to_mesh, rigid_transform
 
 from .config import InferenceConfig, PifuConfig
@@ -290,14 +290,15 @@ class Reconstructor:
 
     def field(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
               subject_depth_m: float | None = None, subject_size_m: float = DEFAULT_SUBJECT_SIZE_M,
-              **overrides) -> MethodField:
+              max_image_pixels: int | None = MAX_IMAGE_PIXELS, **overrides) -> MethodField:
         """Image file → the field with its world transform and vertex colours, for
         :func:`recon.pipeline.field_to_mesh`. ``mask``: a mask file, or an (H, W) array of
         the image's size (default: the image's alpha, else GrabCut; see
-        :func:`recon.image.load_subject`). ``overrides``: :meth:`settings`."""
+        :func:`recon.image.load_subject`; files whose header claims more than
+        ``max_image_pixels`` are refused). ``overrides``: :meth:`settings`."""
         inference = self.settings(**overrides)
         t0 = time.perf_counter()
-        loaded = load_subject(image, mask)
+        loaded = load_subject(image, mask, max_pixels=max_image_pixels)
         prepared = prepare_image(loaded, self.config, camera, subject_depth_m=subject_depth_m,
                                  subject_size_m=subject_size_m)
         t_prep = time.perf_counter()

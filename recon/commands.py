@@ -13,6 +13,7 @@ from typing import Literal, Optional
 
 from .errors import InputError
 from .extract import ExtractConfig
+from .image import MAX_IMAGE_PIXELS
 from .post import PostConfig
 
 __all__ = ["ExtractCommand", "DigitizeCommand", "SurfaceOverrides", "IMAGE_SUFFIXES"]
@@ -123,6 +124,12 @@ class DigitizeCommand:
     )
     resolution: int = field(default=256, metadata={"help": "extraction grid resolution along the view cube"})
     dense: bool = field(default=False, metadata={"help": "evaluate the dense grid instead of adaptively"})
+    coarse_resolution: int = field(
+        default=ExtractConfig.coarse_resolution,
+        metadata={"help": "adaptive: blocks along the view cube; isolated parts smaller than a block can be missed"})
+    memory_limit_gb: Optional[float] = field(
+        default=None, metadata={"help": "refuse extraction work estimated above this many GB (default: 80%% of "
+                                        "available memory)"})
     surface: SurfaceOverrides = field(default_factory=SurfaceOverrides, metadata={"group": "surface"})
     colors: bool = field(default=True, metadata={"help": "vertex colours sampled from the image (front projection)"})
     subject_size_m: float = field(
@@ -134,43 +141,64 @@ class DigitizeCommand:
     device: Literal["auto", "cpu", "cuda"] = field(
         default="auto", metadata={"help": "where the network runs (auto: CUDA when torch sees a GPU)"})
     post: PostConfig = field(default_factory=_default_post, metadata={"group": "post-processing"})
+    max_image_pixels: int = field(
+        default=MAX_IMAGE_PIXELS, metadata={"help": "refuse image files whose header claims more pixels (before decoding)"})
     stats: Optional[Path] = field(default=None, metadata={"help": "write a JSON record of the run here"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
 
     def jobs(self) -> list[tuple[Path, Optional[Path], Optional[Path], Path]]:
-        """(image, mask, camera file, output) per image, every input and output checked."""
-        from .io import check_output_path, prepare_output_folder
+        """(image, mask, camera file, output) per image. Every input is checked first (its
+        header against ``--max-image-pixels``, its mask and camera file), then the outputs:
+        a rejected run writes nothing, not even an empty folder."""
+        from .camera import load_camera
+        from .image import check_image_pixels
+        from .io import MESH_SUFFIXES, check_output_path
 
         if not self.image.exists():
             raise InputError(f"image {self.image}: no such file or folder")
         if not self.image.is_dir():
             return [(self.image, self.mask, self.camera, check_output_path(self.output, force=self.force))]
-        images = sorted(p for p in self.image.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        images = sorted(p for p in self.image.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
         if not images:
             raise InputError(f"image folder {self.image}: no images inside (expected {', '.join(IMAGE_SUFFIXES)})")
+        if self.output.suffix.lower() in MESH_SUFFIXES:
+            raise InputError(f"-o {self.output}: IMAGE {self.image} is a folder, so the output must be a folder "
+                             f"(one <image stem>.ply per image), not a {self.output.suffix} file")
+        if self.output.exists() and not self.output.is_dir():
+            raise InputError(f"output folder {self.output} exists and is not a folder")
+        if not self.output.parent.is_dir():
+            raise InputError(f"output folder {self.output}: its parent {self.output.parent} does not exist")
+        stems: dict[str, Path] = {}
+        for img in images:
+            if img.stem in stems:
+                raise InputError(f"image folder {self.image}: {stems[img.stem].name} and {img.name} would both be "
+                                 f"written to {img.stem}.ply (expected one image per name)")
+            stems[img.stem] = img
         for name, path in (("mask", self.mask), ("camera", self.camera)):
             if path is not None and not path.is_dir():
                 raise InputError(f"--{name} {path}: expected a folder when IMAGE is a folder")
-        out_dir = prepare_output_folder(self.output)
         jobs = []
         for img in images:
+            check_image_pixels(img, "image", self.max_image_pixels)
             mask = None
             if self.mask is not None:
                 found = sorted(p for p in self.mask.iterdir() if p.stem == img.stem)
                 if not found:
                     raise InputError(f"mask folder {self.mask}: no mask for {img.name} (expected {img.stem}.<ext>)")
                 mask = found[0]
+                check_image_pixels(mask, "mask", self.max_image_pixels)
             cam = None
             if self.camera is not None:
                 cam = self.camera / f"{img.stem}.json"
                 if not cam.is_file():
                     raise InputError(f"camera folder {self.camera}: no {cam.name} for {img.name}")
-            jobs.append((img, mask, cam, check_output_path(out_dir / f"{img.stem}.ply", force=self.force)))
+                load_camera(cam)
+            jobs.append((img, mask, cam, self.output / f"{img.stem}.ply"))
         return jobs
 
     def main(self) -> int:
         from .camera import load_camera
-        from .io import check_output_path, write_json, write_mesh
+        from .io import check_output_path, prepare_output_folder, write_json, write_mesh
         from .methods import load_method
         from .pipeline import field_to_mesh
         from .train import resolve_device
@@ -180,20 +208,44 @@ class DigitizeCommand:
         if self.stats is not None:
             check_output_path(self.stats, force=self.force, suffixes=(".json",))
         model = method.load(self.checkpoint, resolve_device(self.device))
-        extract = ExtractConfig(resolution=self.resolution, dense=self.dense)
-        records = []
+        extract = ExtractConfig(resolution=self.resolution, dense=self.dense,
+                                coarse_resolution=self.coarse_resolution, memory_limit_gb=self.memory_limit_gb)
+        extract.validate()
+        folder = self.image.is_dir()
+        if folder:
+            prepare_output_folder(self.output)
+        records, failed, skipped = [], [], []
         for img, mask, cam, out in jobs:
-            source = model.field(
-                img, mask, load_camera(cam) if cam is not None else None, subject_depth_m=self.subject_depth_m,
-                subject_size_m=self.subject_size_m, **self.surface.as_kwargs(),
-            )
-            result = field_to_mesh(source, extract, self.post, colors=self.colors)
-            write_mesh(result.mesh, out, force=self.force)
+            if folder and out.exists() and not self.force:
+                skipped.append(out)  # a re-run resumes: finished meshes are kept
+                continue
+            try:
+                out = check_output_path(out, force=self.force)
+                source = model.field(
+                    img, mask, load_camera(cam) if cam is not None else None, subject_depth_m=self.subject_depth_m,
+                    subject_size_m=self.subject_size_m, max_image_pixels=self.max_image_pixels,
+                    **self.surface.as_kwargs(),
+                )
+                result = field_to_mesh(source, extract, self.post, colors=self.colors)
+                write_mesh(result.mesh, out, force=self.force)
+            except InputError as exc:
+                if not folder:
+                    raise
+                failed.append((img, str(exc)))
+                print(f"error: {img.name}: {exc}", file=sys.stderr)
+                continue
             record = {"method": self.method, **result.record, "output": str(out)}
             records.append(record)
             for note in record["notes"]:
                 print(f"note: {note}", file=sys.stderr)
             _print_written(out, record)
-        if self.stats is not None:
-            write_json(records[0] if len(records) == 1 else {"images": records}, self.stats, force=self.force)
+        if skipped:
+            print(f"kept {len(skipped)} mesh(es) already in {self.output} (--force redoes them)", file=sys.stderr)
+        if self.stats is not None and records:
+            write_json(records[0] if len(records) == 1 and not folder else {"images": records}, self.stats,
+                       force=self.force)
+        if failed:
+            print(f"error: {len(failed)} of {len(jobs)} image(s) failed: {', '.join(p.name for p, _ in failed)}; "
+                  "a re-run without --force redoes only these", file=sys.stderr)
+            return 1
         return 0

@@ -363,3 +363,39 @@ def test_calibration_writes_a_model_that_digitize_follows(tiny_set, tmp_path):
         run_calibrate(CalibrateConfig(views=tiny_set, scans=("stick_000",), silhouette_fills=(1.5,),
                                       output=tmp_path / "bad.json"))
     assert rec.info["step"] == load().info["step"]  # the same weights, one more record
+
+
+def test_cli_folder_mode_checks_first_and_resumes(tmp_path, tiny_model_file, capsys, person_image, write_image):
+    """Folder mode: clashing names, a file as -o and a bad camera are refused before any
+    output exists; a failing image is reported (exit 1) without stopping the others, and a
+    re-run without --force redoes only what is missing."""
+    from recon.cli import main
+
+    img, mask = person_image(h=160, w=120)
+    imgs, masks, out = tmp_path / "imgs", tmp_path / "masks", tmp_path / "out"
+    imgs.mkdir(), masks.mkdir()
+    write_image(imgs / "a.png", img), write_image(masks / "a.png", mask.astype(np.uint8) * 255)
+    write_image(imgs / "b.png", img), write_image(masks / "b.png", np.zeros(mask.shape, np.uint8))  # empty: fails
+    ck = ["--checkpoint", str(tiny_model_file), "--resolution", "32", "--no-colors"]
+
+    assert main(["digitize", str(imgs), "-o", str(tmp_path / "a.ply"), *ck]) == 2
+    assert "must be a folder" in capsys.readouterr().err and not (tmp_path / "a.ply").exists()
+    write_image(imgs / "a.jpg", img)
+    assert main(["digitize", str(imgs), "--mask", str(masks), "-o", str(out), *ck]) == 2
+    assert "a.jpg and a.png would both be written to a.ply" in capsys.readouterr().err and not out.exists()
+    (imgs / "a.jpg").unlink()
+    (tmp_path / "cams").mkdir()
+    for stem in "ab":
+        (tmp_path / "cams" / f"{stem}.json").write_text('{"R": "not a matrix"}')
+    assert main(["digitize", str(imgs), "--mask", str(masks), "--camera", str(tmp_path / "cams"), "-o", str(out), *ck]) == 2
+    assert "a.json" in capsys.readouterr().err and not out.exists()
+
+    assert main(["digitize", str(imgs), "--mask", str(masks), "-o", str(out), *ck]) == 1
+    err = capsys.readouterr().err
+    assert "error: b.png: no person found" in err and "1 of 2 image(s) failed: b.png" in err
+    assert (out / "a.ply").is_file() and not (out / "b.ply").exists()
+    first = (out / "a.ply").stat().st_mtime_ns
+    write_image(masks / "b.png", mask.astype(np.uint8) * 255)
+    assert main(["digitize", str(imgs), "--mask", str(masks), "-o", str(out), *ck]) == 0
+    assert "kept 1 mesh(es)" in capsys.readouterr().err
+    assert (out / "b.ply").is_file() and (out / "a.ply").stat().st_mtime_ns == first  # not redone

@@ -206,3 +206,35 @@ def test_eval_pair_and_folders(tmp_path, capsys):
     assert (tmp_path / "metrics.csv").is_file() and (tmp_path / "metrics.md").is_file()
     assert main(["eval", str(pred_dir), str(gt_dir / "a.ply")]) == 2
     assert "expected two mesh files or two folders" in capsys.readouterr().err
+
+
+def test_extraction_hints_name_flags_the_extracting_verbs_have(capsys):
+    """The extractor's error hints (no surface, over the memory limit) name flags; every
+    verb that extracts must offer each of them."""
+    import re
+    from pathlib import Path
+
+    import recon.extract
+
+    hints = set(re.findall(r"--[a-z][a-z-]+", Path(recon.extract.__file__).read_text()))
+    assert {"--coarse-resolution", "--memory-limit-gb", "--dense"} <= hints
+    for verb in ("extract", "digitize"):
+        with pytest.raises(SystemExit):
+            main([verb, "--help"])
+        text = capsys.readouterr().out
+        assert not [h for h in hints if h not in text], verb
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="needs a torch without CUDA")
+def test_device_choices_are_checked(tmp_path, capsys):
+    from pathlib import Path
+
+    rgb = str(Path(__file__).parents[2] / "examples" / "digitize" / "rgb.png")
+    for verb in (["digitize", rgb, "-o", str(tmp_path / "a.ply")],
+                 ["bench", "digitize", "--output-dir", str(tmp_path / "b")]):
+        with pytest.raises(SystemExit) as exc:
+            main([*verb, "--device", "foo"])
+        assert exc.value.code == 2 and "invalid choice: 'foo'" in capsys.readouterr().err
+    assert main(["digitize", rgb, "-o", str(tmp_path / "a.ply"), "--device", "cuda"]) == 2
+    assert "cuda requested but torch sees no CUDA device" in capsys.readouterr().err
+    assert not (tmp_path / "a.ply").exists()

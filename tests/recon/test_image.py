@@ -83,8 +83,70 @@ def test_too_large_image_is_downscaled_with_a_note(tmp_path, person_image, write
     img, mask = person_image(h=400, w=300)
     write_image(tmp_path / "big.png", img)
     write_image(tmp_path / "big_mask.png", mask.astype(np.uint8) * 255)
-    with pytest.warns(UserWarning, match="downscaled"):
-        s = load_subject(tmp_path / "big.png", tmp_path / "big_mask.png", max_side=200)
+    s = load_subject(tmp_path / "big.png", tmp_path / "big_mask.png", max_side=200)
     assert s.rgb.shape[:2] == (200, 150) and s.mask.shape == (200, 150) and s.original_size == (300, 400)
+    assert s.downscale == 2 and sum("downscaled to 150x200" in n for n in s.notes) == 1
+    ref = cv2.resize(mask.astype(np.float32), (150, 200), interpolation=cv2.INTER_AREA) > 0.5
+    assert (s.mask == ref).all()
 
 
+def test_large_jpeg_is_reduced_while_decoding(tmp_path, person_image):
+    """libjpeg's 1/2^k decoding, then the area resize: the same picture as decoding at full
+    size and resizing, up to JPEG's own error."""
+    img, mask = person_image(h=800, w=600)
+    cv2.imwrite(str(tmp_path / "big.jpg"), img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
+    s = load_subject(tmp_path / "big.jpg", mask, max_side=180)
+    assert s.rgb.shape[:2] == (180, 135) and s.downscale == pytest.approx(800 / 180) and s.original_size == (600, 800)
+    full = cv2.imread(str(tmp_path / "big.jpg"))[..., ::-1].astype(np.float32) / 255
+    ref = cv2.resize(full, (135, 180), interpolation=cv2.INTER_AREA)
+    assert np.abs(s.rgb - ref).mean() < 0.02
+
+
+def _png_claiming(width: int, height: int) -> bytes:
+    """A tiny valid-looking PNG whose header claims ``width x height`` (a decompression bomb's header)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 16)) + chunk(b"IEND", b"")
+
+
+def test_oversized_images_are_refused_from_their_header(tmp_path, person_image, write_image):
+    bomb = tmp_path / "bomb.png"
+    bomb.write_bytes(_png_claiming(60000, 60000))
+    assert len(bomb.read_bytes()) < 100
+    with pytest.raises(InputError, match=r"bomb.png: its header claims 60000x60000 = 3600 MP, more than the limit of 100 MP"):
+        load_subject(bomb)
+    img, mask = person_image()
+    write_image(tmp_path / "rgb.png", img)
+    write_image(tmp_path / "mask.png", mask.astype(np.uint8) * 255)
+    with pytest.raises(InputError, match=r"rgb.png: its header claims 90x120.*--max-image-pixels"):
+        load_subject(tmp_path / "rgb.png", tmp_path / "mask.png", max_pixels=5000)
+    assert load_subject(tmp_path / "rgb.png", tmp_path / "mask.png", max_pixels=90 * 120).rgb.shape == (120, 90, 3)
+    # past Pillow's own bomb limit too, without its exception escaping
+    with pytest.raises(InputError, match="its header claims"):
+        load_subject(bomb, max_pixels=10**9)
+
+
+def test_opaque_alpha_is_not_a_matte(tmp_path, person_image, write_image):
+    img, mask = person_image()
+    rgba = np.concatenate([img, np.full(mask.shape + (1,), 255, np.uint8)], 2)
+    rgba[0, 0, 3] = 0  # a stray transparent pixel: still not a matte
+    s = load_subject(write_image(tmp_path / "opaque.png", rgba))
+    assert s.mask_source == "grabcut" and any("not a matte" in n for n in s.notes)
+    assert (s.mask & mask).sum() / (s.mask | mask).sum() > 0.8  # the person, not the whole frame
+
+
+def test_too_small_subject_is_refused(tmp_path, person_image, write_image):
+    write_image(tmp_path / "dot.png", np.full((1, 1, 3), 200, np.uint8))
+    write_image(tmp_path / "dot_mask.png", np.full((1, 1), 255, np.uint8))
+    with pytest.raises(InputError, match=r"subject too small: mask .*dot_mask.png spans 1x1 px, under the minimum of 32"):
+        load_subject(tmp_path / "dot.png", tmp_path / "dot_mask.png")
+    img, mask = person_image()
+    small = np.zeros_like(mask)
+    small[50:60, 40:45] = True
+    with pytest.raises(InputError, match="spans 5x10 px"):
+        load_subject(write_image(tmp_path / "rgb.png", img), small)
