@@ -41,7 +41,10 @@ __all__ = [
 
 
 def _mat(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"camera {name}: expected numbers of shape {shape}, got {_describe(value)}") from None
     if arr.size == int(np.prod(shape)) and arr.shape != shape:
         arr = arr.reshape(shape)  # (3, 1) translations, (1, 5) distortion rows
     if arr.shape != shape:
@@ -49,6 +52,23 @@ def _mat(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     if not np.isfinite(arr).all():
         raise InputError(f"camera {name}: contains NaN or inf")
     return arr
+
+
+def _describe(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _number(name: str, value, *, positive: bool = False) -> float:
+    """A finite real number from a camera file (bools and strings refused)."""
+    if isinstance(value, np.ndarray) and value.ndim == 0 and np.issubdtype(value.dtype, np.number):
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise InputError(f"camera {name}: expected a number, got {_describe(value)}")
+    value = float(value)
+    if not math.isfinite(value) or (positive and value <= 0):
+        raise InputError(f"camera {name}: expected a {'positive ' if positive else ''}finite number, got {value}")
+    return value
 
 
 def _rotation(value) -> np.ndarray:
@@ -73,6 +93,7 @@ def _pixels(uv) -> np.ndarray:
 
 
 def _size(width, height) -> tuple[int, int]:
+    width, height = _number("width", width), _number("height", height)
     if int(width) != width or int(height) != height or width < 1 or height < 1:
         raise InputError(f"camera size: expected positive integer width and height, got {width} x {height}")
     return int(width), int(height)
@@ -129,7 +150,12 @@ class PinholeCamera(_Extrinsics):
             raise InputError(f"camera K: expected positive focal lengths and last row (0, 0, 1), got {self.K.tolist()}")
         self.R = _rotation(self.R)
         self.t = _mat("t", self.t, (3,))
-        D = np.asarray(self.D, dtype=np.float64).ravel()
+        try:
+            D = np.asarray(self.D, dtype=np.float64).ravel()
+        except (TypeError, ValueError):
+            raise InputError(f"camera D: expected 4, 5 or 8 numbers, got {_describe(self.D)}") from None
+        if not np.isfinite(D).all():
+            raise InputError("camera D: contains NaN or inf")
         if D.size not in (4, 5, 8):
             raise InputError(f"camera D: expected 4, 5 or 8 OpenCV distortion coefficients, got {D.size}")
         self.D = np.pad(D, (0, 5 - D.size)) if D.size < 5 else D
@@ -211,9 +237,8 @@ class OrthographicCamera(_Extrinsics):
     def __post_init__(self) -> None:
         self.R = _rotation(self.R)
         self.t = _mat("t", self.t, (3,))
-        if not (math.isfinite(self.scale) and self.scale > 0):
-            raise InputError(f"camera scale: expected positive pixels per metre, got {self.scale}")
-        self.scale, self.cx, self.cy = float(self.scale), float(self.cx), float(self.cy)
+        self.scale = _number("scale (pixels per metre)", self.scale, positive=True)
+        self.cx, self.cy = _number("cx", self.cx), _number("cy", self.cy)
         self.width, self.height = _size(self.width, self.height)
 
     @classmethod

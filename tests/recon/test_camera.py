@@ -110,3 +110,34 @@ def test_bad_cameras():
         camera_from_dict({"type": "pinhole", "R": R.tolist()})
     with pytest.raises(InputError, match=r"expected points of shape \(N, 3\)"):
         _pinhole().project(np.zeros((3, 2)))
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"R": [["a", "b", "c"], [0, 1, 0], [0, 0, 1]]}, r"camera R: expected numbers of shape \(3, 3\), got \[\['a'"),
+    ({"R": [[1, 0], [0, 1, 0], [0, 0, 1]]}, r"camera R: expected numbers of shape \(3, 3\)"),
+    ({"R": None}, r"camera R: expected shape \(3, 3\)"),
+    ({"t": [1, 2]}, r"camera t: expected shape \(3,\), got \(2,\)"),
+    ({"scale": "abc"}, r"camera scale \(pixels per metre\): expected a number, got 'abc'"),
+    ({"scale": None}, r"camera scale \(pixels per metre\): expected a number, got None"),
+    ({"scale": -2}, r"camera scale \(pixels per metre\): expected a positive finite number, got -2.0"),
+    ({"cx": float("nan")}, r"camera cx: expected a finite number, got nan"),
+    ({"cy": "1"}, r"camera cy: expected a number"),
+    ({"width": "x"}, r"camera width: expected a number, got 'x'"),
+    ({"height": True}, r"camera height: expected a number, got True"),
+])
+def test_bad_camera_files_name_the_file_and_the_field(tmp_path, change, message):
+    import json
+
+    data = OrthographicCamera.turntable((0, 1, 0), 2.0, 0, 64).to_dict() | change
+    path = tmp_path / "cam.json"
+    path.write_text(json.dumps(data))  # NaN is written as the JSON extension NaN, which json reads back
+    with pytest.raises(InputError, match=rf"camera file {path}: {message}"):
+        load_camera(path)
+
+
+def test_bad_pinhole_distortion_is_named(tmp_path):
+    R, t = look_at([0, 0, 3], [0, 0, 0])
+    with pytest.raises(InputError, match="camera D: expected 4, 5 or 8 numbers"):
+        PinholeCamera(np.eye(3), R, t, 10, 10, D=["a", 0, 0, 0, 0])
+    with pytest.raises(InputError, match="camera D: contains NaN"):
+        PinholeCamera(np.eye(3), R, t, 10, 10, D=[np.nan, 0, 0, 0, 0])
