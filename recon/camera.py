@@ -41,10 +41,7 @@ __all__ = [
 
 
 def _mat(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"camera {name}: expected numbers of shape {shape}, got {_describe(value)}") from None
+    arr = as_numbers(name, value, f"numbers of shape {shape}")
     if arr.size == int(np.prod(shape)) and arr.shape != shape:
         arr = arr.reshape(shape)  # (3, 1) translations, (1, 5) distortion rows
     if arr.shape != shape:
@@ -52,6 +49,17 @@ def _mat(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     if not np.isfinite(arr).all():
         raise InputError(f"camera {name}: contains NaN or inf")
     return arr
+
+
+def as_numbers(name: str, value, expected: str) -> np.ndarray:
+    """``value`` as float64, refusing strings, None, booleans and ragged lists by name."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):
+        raw = None
+    if raw is None or not np.issubdtype(raw.dtype, np.number):
+        raise InputError(f"camera {name}: expected {expected}, got {_describe(value)}")
+    return raw.astype(np.float64)
 
 
 def _describe(value) -> str:
@@ -150,10 +158,7 @@ class PinholeCamera(_Extrinsics):
             raise InputError(f"camera K: expected positive focal lengths and last row (0, 0, 1), got {self.K.tolist()}")
         self.R = _rotation(self.R)
         self.t = _mat("t", self.t, (3,))
-        try:
-            D = np.asarray(self.D, dtype=np.float64).ravel()
-        except (TypeError, ValueError):
-            raise InputError(f"camera D: expected 4, 5 or 8 numbers, got {_describe(self.D)}") from None
+        D = as_numbers("D", self.D, "4, 5 or 8 numbers").ravel()
         if not np.isfinite(D).all():
             raise InputError("camera D: contains NaN or inf")
         if D.size not in (4, 5, 8):

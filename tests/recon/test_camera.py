@@ -115,7 +115,7 @@ def test_bad_cameras():
 @pytest.mark.parametrize("change, message", [
     ({"R": [["a", "b", "c"], [0, 1, 0], [0, 0, 1]]}, r"camera R: expected numbers of shape \(3, 3\), got \[\['a'"),
     ({"R": [[1, 0], [0, 1, 0], [0, 0, 1]]}, r"camera R: expected numbers of shape \(3, 3\)"),
-    ({"R": None}, r"camera R: expected shape \(3, 3\)"),
+    ({"R": None}, r"camera R: expected numbers of shape \(3, 3\), got None"),
     ({"t": [1, 2]}, r"camera t: expected shape \(3,\), got \(2,\)"),
     ({"scale": "abc"}, r"camera scale \(pixels per metre\): expected a number, got 'abc'"),
     ({"scale": None}, r"camera scale \(pixels per metre\): expected a number, got None"),
