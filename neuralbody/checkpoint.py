@@ -10,6 +10,7 @@ from pathlib import Path
 
 import torch
 
+from recon.configdict import check_model_fits_file, dataclass_from_dict
 from recon.errors import InputError
 from recon.io import current_umask, json_default
 
@@ -52,12 +53,20 @@ def load_model(path: Path, device: str | torch.device = "cpu"):
     if meta.get("format") != MODEL_FORMAT:
         raise InputError(f"checkpoint {path}: expected format {MODEL_FORMAT!r}, found {meta.get('format')!r}")
     try:
-        data = json.loads(meta["config"])
-        cfg = NeuralBodyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
-        model = NeuralBody(cfg, int(meta["vertices"]), int(meta["frames"]))
-        info = json.loads(meta.get("info", "{}"))
+        data, info = json.loads(meta["config"]), json.loads(meta.get("info", "{}"))
+        vertices, frames = int(meta["vertices"]), int(meta["frames"])
     except (KeyError, TypeError, ValueError) as e:
         raise InputError(f"checkpoint {path}: its metadata does not describe a model of this version ({e})") from None
+    if not (0 < vertices <= 10**7 and 0 < frames <= 10**6):
+        raise InputError(f"checkpoint {path}: expected 1 to 10^7 vertices and 1 to 10^6 frames, got {vertices} "
+                         f"and {frames}")
+    cfg = dataclass_from_dict(NeuralBodyConfig, data, f"checkpoint {path}: config")
+    try:
+        cfg.validate()
+    except InputError as e:
+        raise InputError(f"checkpoint {path}: config: {e}") from None
+    check_model_fits_file(lambda: NeuralBody(cfg, vertices, frames), path.stat().st_size, f"checkpoint {path}: config")
+    model = NeuralBody(cfg, vertices, frames)
     try:
         model.load_state_dict({k: f.get_tensor(k) for k in f.keys()})
     except RuntimeError as e:

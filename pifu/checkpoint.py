@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from recon.configdict import check_model_fits_file
 from recon.errors import InputError
 from recon.io import current_umask, json_default
 
@@ -82,6 +83,7 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[PixelAli
     """Build the model its config describes and load the weights (strictly: every
     tensor present with its shape). Returns ``(model in eval mode, inference, info)``."""
     cfg, inference, info = read_model_info(path)
+    check_model_fits_file(lambda: build_model(cfg), Path(path).stat().st_size, f"checkpoint {path}: config")
     f = _open(path)
     state = {k: f.get_tensor(k) for k in f.keys()}
     model = build_model(cfg)

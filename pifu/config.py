@@ -11,6 +11,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal, Optional
 
+from recon.configdict import dataclass_from_dict
 from recon.errors import InputError
 
 __all__ = [
@@ -206,31 +207,10 @@ def config_to_dict(cfg: Any) -> dict:
     return {"format": CONFIG_FORMAT, **d} if isinstance(cfg, PifuConfig) else d
 
 
-def _build(cls: type, data: Any, where: str):
-    if not isinstance(data, dict):
-        raise InputError(f"{where}: expected a mapping, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    missing = sorted(n for n, f in fields.items() if n not in data)
-    if unknown or missing:
-        raise InputError(
-            f"{where}: does not match this version of the code (unknown keys {unknown}, missing keys {missing})"
-        )
-    kwargs = {}
-    for name, f in fields.items():
-        value = data[name]
-        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
-        if dataclasses.is_dataclass(default):
-            value = _build(type(default), value, f"{where}.{name}")
-        elif isinstance(default, tuple):
-            value = tuple(value)
-        kwargs[name] = value
-    return cls(**kwargs)
-
-
 def inference_from_dict(data: dict, where: str = "inference") -> InferenceConfig:
-    """An :class:`InferenceConfig` from its JSON dict (unknown or missing keys refused)."""
-    cfg = _build(InferenceConfig, data, where)
+    """An :class:`InferenceConfig` from its JSON dict (unknown or missing keys and values
+    of the wrong type refused: :func:`recon.configdict.dataclass_from_dict`)."""
+    cfg = dataclass_from_dict(InferenceConfig, data, where)
     cfg.validate()
     return cfg
 
@@ -241,6 +221,6 @@ def config_from_dict(data: dict, where: str = "config") -> PifuConfig:
     if found != CONFIG_FORMAT:
         raise InputError(f"{where}: expected format {CONFIG_FORMAT!r}, found {found!r}")
     data = {k: v for k, v in data.items() if k != "format"}
-    cfg = _build(PifuConfig, data, where)
+    cfg = dataclass_from_dict(PifuConfig, data, where)
     cfg.validate()
     return cfg

@@ -79,3 +79,32 @@ def test_a_frames_sites_and_rule_books_are_built_once_and_give_the_same_volumes(
         assert torch.equal(a.coords, b.coords) and torch.equal(a.features, b.features)
         assert torch.equal(b.features, c.features) and b.rules is c.rules  # the second call reuses the first's
     assert plain[0].rules is not first[0].rules
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda meta, cfg: cfg.update(code_dim="abc"), r"config.code_dim: expected an integer, got 'abc'"),
+    (lambda meta, cfg: cfg.update(stage_channels=5), r"config.stage_channels: expected a list, got 5"),
+    (lambda meta, cfg: cfg.update(colour_hidden=[1, 2, 3]), r"config.colour_hidden: expected 2 values, got 3"),
+    (lambda meta, cfg: cfg.update(code_dim=-1), r"config: code_dim"),
+    (lambda meta, cfg: cfg.update(density_hidden=[100_000, 100_000]), r"config: describes a model of [\d,]+ bytes"),
+    (lambda meta, cfg: meta.update(vertices="10000000000"), r"expected 1 to 10\^7 vertices"),
+])
+def test_crafted_neuralbody_model_files_are_refused_by_file_and_key(tmp_path, edit, message):
+    import json
+
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from neuralbody.checkpoint import load_model, save_model
+    from recon.errors import InputError
+
+    cfg = named_config("cpu")
+    path = save_model(tmp_path / "m.safetensors", NeuralBody(cfg, 50, 2), cfg, vertices=50, frames=2)
+    assert load_model(path)[0].codes.weight.shape == (50, cfg.code_dim)
+    with safe_open(str(path), framework="pt") as f:
+        meta, state = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}
+    data = json.loads(meta["config"])
+    edit(meta, data)
+    save_file(state, str(path), metadata={**meta, "config": json.dumps(data)})
+    with pytest.raises(InputError, match=rf"checkpoint {path}: {message}"):
+        load_model(path)

@@ -280,3 +280,41 @@ def test_inference_settings_override_validate_and_round_trip():
             base.with_overrides(**bad)
     with pytest.raises(InputError, match=r"unknown keys \['mirror_average'\]"):
         inference_from_dict({**dataclasses.asdict(base), "mirror_average": True})
+
+
+def _edited_model_file(tmp_path, tiny_config, edit) -> "Path":
+    """A tiny model file whose metadata records were changed by ``edit(meta dicts)``."""
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from pifu.checkpoint import save_model
+
+    cfg = tiny_config()
+    path = save_model(tmp_path / "m.safetensors", build_model(cfg), cfg)
+    with safe_open(str(path), framework="pt") as f:
+        meta, state = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}
+    records = {k: json.loads(meta[k]) for k in ("config", "inference")}
+    edit(records)
+    save_file(state, str(path), metadata={**meta, **{k: json.dumps(v) for k, v in records.items()}})
+    return path
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda r: r["config"].update(image_size="abc"), r"config.image_size: expected an integer, got 'abc'"),
+    (lambda r: r["config"]["head"].update(hidden="abc"), r"config.head.hidden: expected a list, got 'abc'"),
+    (lambda r: r["config"]["head"].update(hidden=[64, "x"]), r"config.head.hidden\[1\]: expected an integer"),
+    (lambda r: r["config"].update(projection="pinhole"), r"config.projection: expected one of \['orthographic', "
+                                                         r"'weak-perspective'\], got 'pinhole'"),
+    (lambda r: r["config"].update(depth_maps="yes"), r"config.depth_maps: expected true or false"),
+    (lambda r: r["config"]["encoder"].update(channels=1e6), r"config.encoder.channels: expected an integer, got 1000000.0"),
+    (lambda r: r["config"]["encoder"].update(channels=1_000_000), r"config: describes a model of [\d,]+ bytes of "
+                                                                  r"weights, more than the file's [\d,]+ bytes"),
+    (lambda r: r["inference"].update(level="abc"), r"inference.level: expected a number, got 'abc'"),
+    (lambda r: r["inference"].update(silhouette_fill=[1]), r"inference.silhouette_fill: expected a number"),
+])
+def test_crafted_model_configs_are_refused_by_file_and_key(tmp_path, tiny_config, edit, message):
+    from pifu.checkpoint import load_model
+
+    path = _edited_model_file(tmp_path, tiny_config, edit)
+    with pytest.raises(InputError, match=rf"checkpoint {path}: {message}"):
+        load_model(path)
