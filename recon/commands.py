@@ -61,7 +61,10 @@ class ExtractCommand:
         bounds = None
         if self.bounds is not None:
             bounds = Bounds(tuple(self.bounds[:3]), tuple(self.bounds[3:]))
-        result = field_to_mesh(field_from_spec(self.field_spec, bounds), self.extract, self.post)
+        fld = field_from_spec(self.field_spec, bounds)
+        for note in getattr(fld, "notes", ()):
+            print(f"note: {note}", file=sys.stderr)
+        result = field_to_mesh(fld, self.extract, self.post)
         write_mesh(result.mesh, self.output, force=self.force)
         _print_written(self.output, result.record)
         if self.stats is not None:

@@ -360,6 +360,13 @@ class SoftOccupancyField(Field):
         return torch.sigmoid(-(self.sdf(points) - self.sdf.level) / self.width)
 
 
+def _signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Volume enclosed by a closed triangle mesh, negative when its faces point inward."""
+    v = np.asarray(vertices, np.float64)[np.asarray(faces)]
+    v = v - v.reshape(-1, 3).mean(0)  # about the centroid: less cancellation far from the origin
+    return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
+
+
 class MeshField(Field):
     """Signed distance to a triangle mesh (:meth:`recon.meshquery.MeshQuery.signed_distance`):
     the sign from libigl's fast winding number (inside where the winding number exceeds
@@ -367,6 +374,14 @@ class MeshField(Field):
     ray-casting scene (exact point-to-triangle distance, float32)."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, bounds: Bounds | None = None, *, name: str = "mesh"):
+        self.notes: list[str] = []
+        vertices, faces = np.asarray(vertices), np.asarray(faces)
+        if len(faces) and _signed_volume(vertices, faces) < 0:
+            # inside-out (every face wound inward): its winding number is -1 inside, so the
+            # "inside" test would find nothing; the surface is the same, with faces turned
+            faces = faces[:, ::-1]
+            self.notes.append(f"{name}: the mesh is inside-out (its faces point inward, signed volume < 0); "
+                              "its faces were turned around")
         self._query = MeshQuery(vertices, faces, name=name)
         self.vertices, self.faces = self._query.vertices, self._query.faces
         super().__init__(bounds or Bounds.around(self.vertices, 0.1), FieldKind.SIGNED_DISTANCE)

@@ -238,3 +238,17 @@ def test_device_choices_are_checked(tmp_path, capsys):
     assert main(["digitize", rgb, "-o", str(tmp_path / "a.ply"), "--device", "cuda"]) == 2
     assert "cuda requested but torch sees no CUDA device" in capsys.readouterr().err
     assert not (tmp_path / "a.ply").exists()
+
+
+def test_extract_of_an_inside_out_mesh_turns_it_around(tmp_path, capsys):
+    from recon.io import write_mesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
+    inverted = trimesh.Trimesh(sphere.vertices, sphere.faces[:, ::-1], process=False)
+    assert inverted.volume < 0
+    write_mesh(inverted, tmp_path / "inverted.ply")
+    out = tmp_path / "out.ply"
+    assert main(["extract", "--field", f"mesh:{tmp_path / 'inverted.ply'}", "--resolution", "32", "-o", str(out)]) == 0
+    assert "inside-out" in capsys.readouterr().err
+    mesh = read_mesh(out)
+    assert mesh.is_watertight and mesh.volume == pytest.approx(sphere.volume, rel=0.05)
