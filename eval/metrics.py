@@ -100,12 +100,13 @@ DEFINITIONS: dict[str, str] = {
     "to GT < t, R = fraction of GT samples with distance to prediction < t",
     "iou": "volumetric IoU, stratified Monte Carlo: uniform points in the padded union box plus "
     "uniform points in a band of grid cells around both surfaces; inside = fast winding number > 0.5",
-    "normal": "legacy normal error (PIFuHD/ICON): mean over views and all pixels of ||n_pred - n_gt||^2, "
+    "normal": "legacy normal error (PIFuHD/ICON): mean over views (those where either mesh covers a pixel; "
+    "NaN when none does) and all pixels of ||n_pred - n_gt||^2, "
     "camera-frame smooth vertex normals (x right, y up, z towards the viewer), background n = (1,1,1) "
     "(white when shown as (n+1)/2); 4 orthographic views about +Y",
     "normal_angle_deg": "mean angle between predicted and GT normals over pixels covered by both "
     "silhouettes, pooled over the views, degrees",
-    "silhouette_iou": "IoU of the two silhouettes, pixels pooled over the views",
+    "silhouette_iou": "IoU of the two silhouettes, pixels pooled over the views (NaN when both are empty)",
 }
 
 
@@ -627,7 +628,7 @@ def normal_metrics(pred: MeshLike | _Mesh, gt: MeshLike | _Mesh, config: EvalCon
     pred_renderer = None if p.empty else Renderer(_renderable(p))
     background = np.ones(3, np.float32)
     err_total = 0.0
-    angle_sum, overlap, inter, union = 0.0, 0, 0, 0
+    angle_sum, overlap, inter, union, seen = 0.0, 0, 0, 0, 0
     views = []
     for yaw, cam in zip(config.normal_views, cameras):
         g_maps = gt_renderer.render(cam, passes=("mask", "normal"))
@@ -640,13 +641,17 @@ def normal_metrics(pred: MeshLike | _Mesh, gt: MeshLike | _Mesh, config: EvalCon
             p_maps = pred_renderer.render(cam, passes=("mask", "normal"))
             p_mask = p_maps["mask"]
             p_n = np.where(p_mask[..., None], p_maps["normal"] * _TO_VIEW, background)
-        err = float(np.square(p_n - g_n, dtype=np.float64).sum(axis=-1).mean())
         both = p_mask & g_mask
+        v_inter, v_union = int(both.sum()), int((p_mask | g_mask).sum())
+        # a view where neither mesh covers a pixel compares background with background:
+        # it says nothing, so it scores NaN and is left out of the means (never 0 error)
+        err = float(np.square(p_n - g_n, dtype=np.float64).sum(axis=-1).mean()) if v_union else float("nan")
         a, b = p_n[both].astype(np.float64), g_n[both].astype(np.float64)
         # atan2 of |a x b| and a.b: exact 0 for identical normals, accurate near 0 and 180.
         angles = np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), (a * b).sum(axis=1)))
-        v_inter, v_union = int(both.sum()), int((p_mask | g_mask).sum())
-        err_total += err
+        if v_union:
+            err_total += err
+            seen += 1
         angle_sum += float(angles.sum())
         overlap += len(angles)
         inter += v_inter
@@ -656,15 +661,18 @@ def normal_metrics(pred: MeshLike | _Mesh, gt: MeshLike | _Mesh, config: EvalCon
                 "yaw_deg": yaw,
                 "normal": err,
                 "normal_angle_deg": float(angles.mean()) if len(angles) else NO_OVERLAP_ANGLE_DEG,
-                "silhouette_iou": v_inter / v_union if v_union else 1.0,
+                "silhouette_iou": v_inter / v_union if v_union else float("nan"),
                 "pred_pixels": int(p_mask.sum()),
                 "gt_pixels": int(g_mask.sum()),
             }
         )
+    if not union:
+        warnings.warn("normal metrics: neither mesh covers a pixel in any view; normal, normal_angle_deg and "
+                      "silhouette_iou are NaN (nothing visible to compare)", stacklevel=2)
     return {
-        "normal": err_total / len(cameras),
-        "normal_angle_deg": angle_sum / overlap if overlap else NO_OVERLAP_ANGLE_DEG,
-        "silhouette_iou": inter / union if union else 1.0,
+        "normal": err_total / seen if seen else float("nan"),
+        "normal_angle_deg": (angle_sum / overlap if overlap else NO_OVERLAP_ANGLE_DEG) if union else float("nan"),
+        "silhouette_iou": inter / union if union else float("nan"),
         "view_size_m": size,
         "views": views,
     }

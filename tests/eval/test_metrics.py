@@ -387,3 +387,35 @@ def test_folder_batch_tables(tmp_path):
         evaluate_folders(pdir, gdir, cfg, output_dir=odir, progress=False)
     with pytest.raises(InputError, match="matches"):
         evaluate_folders(pdir, odir, cfg, progress=False)
+
+
+def test_nothing_visible_is_nan_never_a_perfect_score():
+    """A flat plate seen edge-on by every (horizontal) normal view covers no pixel: the
+    image metrics have no pixels to compare and must say so, not score IoU 1 / error 0."""
+    import warnings
+
+    plate = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [1, 0, 1], [0, 0, 1]], [[0, 1, 2], [0, 2, 3]], process=False)
+    with pytest.warns(UserWarning, match="neither mesh covers a pixel"):
+        m = metrics.normal_metrics(plate, plate)
+    assert np.isnan(m["silhouette_iou"]) and np.isnan(m["normal"]) and np.isnan(m["normal_angle_deg"])
+    assert all(np.isnan(v["silhouette_iou"]) and np.isnan(v["normal"]) for v in m["views"])
+    # views that see nothing are left out of the mean, not counted as perfect: a wall
+    # facing +Z is edge-on to the views from +-X
+    wall = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]], process=False)
+    tilted = wall.copy()
+    tilted.apply_transform(trimesh.transformations.rotation_matrix(0.3, [1, 0, 0], [0.5, 0.5, 0]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m = metrics.normal_metrics(tilted, wall)
+    per_view = [v["normal"] for v in m["views"]]
+    assert sum(np.isnan(per_view)) >= 1 and m["normal"] > 0
+    assert m["normal"] == pytest.approx(np.nanmean(per_view))
+
+
+def test_image_scores_of_an_empty_box_are_nan():
+    from eval.image_scores import image_scores
+
+    img = np.random.default_rng(0).random((16, 16, 3))
+    with pytest.warns(UserWarning, match="holds no pixel"):
+        s = image_scores(img, img, (5, 5, 5, 9))
+    assert np.isnan(s["psnr_box"]) and np.isnan(s["ssim_box"]) and s["psnr_image"] == float("inf")
