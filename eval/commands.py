@@ -3,6 +3,7 @@ calibration, each a dataclass with ``main()`` (work is imported inside ``main``)
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -101,7 +102,7 @@ class EvalCommand:
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
 
     def main(self) -> int:
-        from .metrics import evaluate_files, evaluate_folders, summary
+        from .metrics import evaluate_files, evaluate_folders, folder_table, match_folders, summary
 
         if self.prediction.is_dir() != self.gt.is_dir():
             raise InputError(
@@ -114,8 +115,18 @@ class EvalCommand:
                 self.prediction, self.gt, self.metrics,
                 output_dir=self.output_dir, heatmap_dir=self.heatmap_dir, force=self.force,
             )  # fmt: skip
-            print(f"evaluated {len(rows)} pairs" + (f"; tables in {self.output_dir}" if self.output_dir else ""))
-            return 0
+            pairs = rows[:-1]  # the last row is the mean
+            print(folder_table(rows, self.metrics), end="")
+            failed = [r for r in pairs if r["status"] != "ok"]
+            print(f"evaluated {len(pairs) - len(failed)} of {len(pairs)} pairs"
+                  + (f"; tables in {self.output_dir}" if self.output_dir else ""))
+            _, unmatched = match_folders(self.prediction, self.gt)
+            for side, what in (("prediction_only", "predictions without GT"), ("gt_only", "GT without prediction")):
+                if unmatched[side]:
+                    print(f"unmatched {what}: {', '.join(unmatched[side])}", file=sys.stderr)
+            for r in failed:
+                print(f"failed: {r['name']}: {r['status'].removeprefix('error: ')}", file=sys.stderr)
+            return 1 if failed else 0
         result = evaluate_files(
             self.prediction, self.gt, self.metrics,
             json_path=self.json, heatmap=list(self.heatmap) or None, force=self.force,

@@ -52,6 +52,8 @@ __all__ = [
     "evaluate_meshes",
     "evaluate_files",
     "evaluate_folders",
+    "folder_table",
+    "match_folders",
     "sample_surface",
     "point_to_surface_distance",
     "fscore",
@@ -1093,6 +1095,16 @@ def _mesh_files(folder: pathlib.Path, what: str) -> dict[str, pathlib.Path]:
     return found
 
 
+def match_folders(pred_dir: Any, gt_dir: Any) -> tuple[dict[str, tuple[pathlib.Path, pathlib.Path]], dict[str, list[str]]]:
+    """Pairs of ``(prediction, GT)`` files by stem, and the stems found on one side only
+    (``prediction_only``, ``gt_only``)."""
+    pred_dir, gt_dir = pathlib.Path(pred_dir), pathlib.Path(gt_dir)
+    preds, gts = _mesh_files(pred_dir, "prediction"), _mesh_files(gt_dir, "GT")
+    pairs = {s: (preds[s], gts[s]) for s in gts if s in preds}
+    return pairs, {"prediction_only": sorted(s for s in preds if s not in gts),
+                   "gt_only": sorted(s for s in gts if s not in preds)}
+
+
 def evaluate_folders(
     pred_dir: Any,
     gt_dir: Any,
@@ -1117,12 +1129,13 @@ def evaluate_folders(
     ``<stem>.heatmap.png`` per pair."""
     config = config or EvalConfig()
     pred_dir, gt_dir = pathlib.Path(pred_dir), pathlib.Path(gt_dir)
-    preds, gts = _mesh_files(pred_dir, "prediction"), _mesh_files(gt_dir, "GT")
-    stems = [s for s in gts if s in preds]
+    pairs, unmatched = match_folders(pred_dir, gt_dir)
+    stems = list(pairs)
     if not stems:
         raise InputError(
             f"no prediction in {pred_dir} matches a GT file in {gt_dir} by file stem "
-            f"(found {len(preds)} prediction and {len(gts)} GT meshes); expected e.g. "
+            f"(found {len(unmatched['prediction_only'])} prediction and {len(unmatched['gt_only'])} GT meshes); "
+            "expected e.g. "
             f"{pred_dir}/NAME.ply beside {gt_dir}/NAME.ply"
         )
     outputs = []
@@ -1153,7 +1166,7 @@ def evaluate_folders(
                 if heatmap_dir is not None:
                     hdir = pathlib.Path(heatmap_dir)
                     heat = [hdir / f"{stem}.heatmap.ply", hdir / f"{stem}.heatmap.png"]
-                result = evaluate_files(preds[stem], gts[stem], config, heatmap=heat, force=force)
+                result = evaluate_files(*pairs[stem], config, heatmap=heat, force=force)
             record = result.to_dict()
             row.update({c: record.get(c) for c in columns})
             row.update(status="ok", empty_prediction=result.empty_prediction, aligned=result.aligned)
@@ -1168,14 +1181,10 @@ def evaluate_folders(
     ok = [r for r in rows if r["status"] == "ok"]
     mean: dict[str, Any] = {"name": "mean"}
     for c in columns:
-        values = [r[c] for r in ok if r[c] is not None]
+        values = [r[c] for r in ok if r[c] is not None and not math.isnan(r[c])]  # NaN: nothing to score
         mean[c] = float(np.mean(values)) if values else None
     mean.update(status=f"mean over {len(ok)} of {len(rows)} pairs", empty_prediction=None, aligned=None)
     rows.append(mean)
-    unmatched = {
-        "prediction_only": sorted(s for s in preds if s not in gts),
-        "gt_only": sorted(s for s in gts if s not in preds),
-    }
     if unmatched["gt_only"]:
         warnings.warn(
             f"{len(unmatched['gt_only'])} GT meshes have no prediction (not scored, not in the mean): "
@@ -1217,6 +1226,16 @@ def _format(value: Any) -> str:
     return str(value)
 
 
+def folder_table(rows: list[dict], config: EvalConfig) -> str:
+    """The rows of :func:`evaluate_folders` as a Markdown table (the mean row last)."""
+    columns = _columns(config)
+    lines = ["| name | " + " | ".join(columns) + " | status |", "|---|" + "---:|" * len(columns) + "---|"]
+    for row in rows:
+        status = str(row["status"]).replace("|", "\\|").replace("\n", " ")
+        lines.append(f"| {row['name']} | " + " | ".join(_format(row[c]) for c in columns) + f" | {status} |")
+    return "\n".join(lines) + "\n"
+
+
 def _markdown(rows, columns, config, pred_dir, gt_dir, unmatched) -> str:
     aligned = "" if config.align == "none" else f", ALIGNED ({config.align})"
     lines = [
@@ -1226,12 +1245,7 @@ def _markdown(rows, columns, config, pred_dir, gt_dir, unmatched) -> str:
         f"per mesh, seed {config.seed}, IoU from {config.iou_uniform} uniform + {config.iou_near} near-surface "
         f"points, normals from {len(config.normal_views)} views at {config.normal_resolution}²{aligned}.",
         "",
-        "| name | " + " | ".join(columns) + " | status |",
-        "|---|" + "---:|" * len(columns) + "---|",
-    ]
-    for row in rows:
-        status = str(row["status"]).replace("|", "\\|").replace("\n", " ")
-        lines.append(f"| {row['name']} | " + " | ".join(_format(row[c]) for c in columns) + f" | {status} |")
+    ] + folder_table(rows, config).splitlines()
     if unmatched["prediction_only"] or unmatched["gt_only"]:
         lines += ["", f"Unmatched: predictions without GT: {', '.join(unmatched['prediction_only']) or '-'}; "
                   f"GT without prediction: {', '.join(unmatched['gt_only']) or '-'}."]

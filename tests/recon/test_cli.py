@@ -204,6 +204,16 @@ def test_eval_pair_and_folders(tmp_path, capsys):
     assert abs(record["chamfer_cm"] - 2.0) < 0.1 and "Chamfer" in capsys.readouterr().out
     assert main(["eval", str(pred_dir), str(gt_dir), "--output-dir", str(tmp_path), *fast]) == 0
     assert (tmp_path / "metrics.csv").is_file() and (tmp_path / "metrics.md").is_file()
+    out = capsys.readouterr().out
+    assert "| a |" in out and "| mean |" in out and "evaluated 2 of 2 pairs" in out  # the table, without --output-dir too
+    # a pair that fails and names on one side only: listed on stderr, exit 1
+    (pred_dir / "c.ply").write_text("not a mesh")
+    trimesh.creation.icosphere(subdivisions=2, radius=0.4).export(gt_dir / "c.ply")
+    trimesh.creation.icosphere(subdivisions=2, radius=0.4).export(gt_dir / "d.ply")
+    assert main(["eval", str(pred_dir), str(gt_dir), *fast]) == 1
+    captured = capsys.readouterr()
+    assert "evaluated 2 of 3 pairs" in captured.out and "| mean |" in captured.out
+    assert "failed: c:" in captured.err and "unmatched GT without prediction: d" in captured.err
     assert main(["eval", str(pred_dir), str(gt_dir / "a.ply")]) == 2
     assert "expected two mesh files or two folders" in capsys.readouterr().err
 
