@@ -118,14 +118,13 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
 
     from recon.camera import load_camera
     from recon.extract import ExtractConfig
-    from recon.io import check_output_path, prepare_output_folder, read_mesh, write_json, write_mesh
+    from recon.io import check_output_files, prepare_output_folder, read_mesh, write_json, write_mesh
     from recon.methods import load_method
 
     from .metrics import DEFINITION_VERSION, EvalConfig, evaluate_meshes
 
-    out = prepare_output_folder(cmd.output_dir)
-    json_path = check_output_path(out / "bench_digitize.json", force=cmd.force, suffixes=(".json",))
-    chart_path = check_output_path(out / "bench_digitize.png", force=cmd.force, suffixes=(".png",))
+    json_path, chart_path = check_output_files(cmd.output_dir, ["bench_digitize.json", "bench_digitize.png"],
+                                               force=cmd.force)
     items = heldout_images(cmd.views, cmd.image_resolution, cmd.scans, cmd.views_per_scan)
     if cmd.mask_source not in MASK_SOURCES:
         raise InputError(f"mask_source: expected {', '.join(MASK_SOURCES)}, got {cmd.mask_source!r}")
@@ -133,6 +132,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     from recon.train import resolve_device
 
     rec = method.load(cmd.checkpoint, resolve_device(cmd.device))
+    out = prepare_output_folder(cmd.output_dir)
     eval_cfg = EvalConfig()
     gts: dict = {}
     rows, inference = [], None

@@ -37,7 +37,7 @@ import numpy as np
 import trimesh
 
 from recon.errors import InputError
-from recon.io import atomic_output, check_output_path, write_json
+from recon.io import atomic_output, check_output_files, prepare_output_folder, write_json
 
 __all__ = ["BenchEvalConfig", "bench_eval", "run_bench_eval", "bench_meshes", "slow_chamfer_p2s"]
 
@@ -242,13 +242,9 @@ def run_bench_eval(cmd: Any = None, **overrides: Any) -> int:
         values = {k: getattr(cfg, k) for k in BenchEvalConfig.__dataclass_fields__}
         values.update(overrides)
         cfg = BenchEvalConfig(**values)
-    out_dir = Path(cfg.output_dir)
-    if not out_dir.is_dir():
-        out_dir.mkdir(parents=True)  # a benchmark's own output folder, named by the user
-    json_path, png_path = out_dir / "bench_eval.json", out_dir / "bench_eval.png"
-    check_output_path(json_path, force=cfg.force, suffixes=(".json",))
-    check_output_path(png_path, force=cfg.force, suffixes=(".png",))
+    json_path, png_path = check_output_files(cfg.output_dir, ["bench_eval.json", "bench_eval.png"], force=cfg.force)
     record = bench_eval(cfg)
+    prepare_output_folder(cfg.output_dir)
     print(_table(record))
     print(f"slow evaluator: {record['slow_backend']}")
     write_json(record, json_path, force=cfg.force)

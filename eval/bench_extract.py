@@ -20,7 +20,7 @@ import numpy as np
 from recon.errors import InputError
 from recon.extract import ExtractConfig, Extractor
 from recon.field import Bounds, MeshField
-from recon.io import atomic_output, check_output_path, write_json
+from recon.io import atomic_output, check_output_files, prepare_output_folder, write_json
 from recon.meshquery import MeshQuery
 
 __all__ = ["run_bench_extract", "human_field", "chamfer_cm"]
@@ -90,14 +90,11 @@ def _outside_guarantee(adaptive, dense) -> int:
 
 
 def run_bench_extract(cmd) -> int:
-    out_dir = Path(cmd.output_dir)
-    if not out_dir.is_dir():
-        out_dir.mkdir(parents=True)  # a benchmark's own output folder, named by the user
-    json_path, png_path = out_dir / "bench_extract.json", out_dir / "bench_extract.png"
-    check_output_path(json_path, force=cmd.force, suffixes=(".json",))
-    check_output_path(png_path, force=cmd.force, suffixes=(".png",))
+    json_path, png_path = check_output_files(cmd.output_dir, ["bench_extract.json", "bench_extract.png"],
+                                             force=cmd.force)
     if any(r < 8 for r in cmd.resolutions):
         raise InputError(f"--resolutions: expected integers >= 8, got {list(cmd.resolutions)}")
+    prepare_output_folder(cmd.output_dir)
 
     field = human_field(cmd.pose)
     rows = []

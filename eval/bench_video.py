@@ -76,7 +76,7 @@ class BenchVideoConfig:
 
 def run_bench_video(cmd: BenchVideoConfig) -> int:
     from recon.extract import ExtractConfig
-    from recon.io import check_output_path, prepare_output_folder, read_mesh, write_json
+    from recon.io import check_output_files, prepare_output_folder, read_mesh, write_json
     from recon.methods import load_method
     from recon.pipeline import field_to_mesh
     from recon.post import PostConfig
@@ -87,8 +87,7 @@ def run_bench_video(cmd: BenchVideoConfig) -> int:
 
     if not cmd.hull_voxel_m > 0:
         raise InputError(f"hull_voxel_m: expected a positive spacing in metres, got {cmd.hull_voxel_m}")
-    out = prepare_output_folder(cmd.output_dir)
-    json_path = check_output_path(out / "bench_video.json", force=cmd.force, suffixes=(".json",))
+    [json_path] = check_output_files(cmd.output_dir, ["bench_video.json"], force=cmd.force)
     method = load_method(cmd.method, "video")
     rec = method.load(cmd.checkpoint)
     video = read_trained_video(rec.info, cmd.video, all_cameras=True)
@@ -147,6 +146,7 @@ def run_bench_video(cmd: BenchVideoConfig) -> int:
               "checkpoint": str(cmd.checkpoint), "video": str(root), "train_views": train_views,
               "held_out_views": held_out, "hull_voxel_m": cmd.hull_voxel_m, "resolution": cmd.resolution,
               "summary": {**summary, "held_out_psnr": statistics.mean(psnr) if psnr else None}, "rows": rows}
+    prepare_output_folder(cmd.output_dir)
     write_json(record, json_path, force=cmd.force)
     for name in names:
         print(f"{name}: Chamfer {summary[name]['chamfer_cm']:.2f} cm, P2S {summary[name]['p2s_cm']:.2f} cm")

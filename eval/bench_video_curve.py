@@ -50,7 +50,7 @@ def run_bench_video_curve(cmd: BenchVideoCurveConfig) -> int:
     import numpy as np
 
     from recon.extract import ExtractConfig
-    from recon.io import check_output_path, prepare_output_folder, read_mesh, write_json
+    from recon.io import check_output_files, prepare_output_folder, read_mesh, write_json
     from recon.methods import load_method
     from recon.pipeline import field_to_mesh
     from recon.post import PostConfig
@@ -62,9 +62,8 @@ def run_bench_video_curve(cmd: BenchVideoCurveConfig) -> int:
 
     run = Path(cmd.run)
     models = _models(run)
-    out = prepare_output_folder(cmd.output_dir)
-    json_path = check_output_path(out / "bench_video_curve.json", force=cmd.force, suffixes=(".json",))
-    png_path = check_output_path(out / "bench_video_curve.png", force=cmd.force, suffixes=(".png",))
+    json_path, png_path = check_output_files(cmd.output_dir, ["bench_video_curve.json", "bench_video_curve.png"],
+                                             force=cmd.force)
     method = load_method(cmd.method, "video")
     first = method.load(models[-1])
     train_video = read_trained_video(first.info)
@@ -116,6 +115,7 @@ def run_bench_video_curve(cmd: BenchVideoCurveConfig) -> int:
               flush=True)
     record = {"benchmark": "recon bench video-curve", "metrics_definition": DEFINITION_VERSION, "run": str(run),
               "frames": frames, "view": view, "resolution": cmd.resolution, "naked_body": baseline, "rows": rows}
+    prepare_output_folder(cmd.output_dir)
     write_json(record, json_path, force=cmd.force)
     _chart(rows, baseline, png_path, view)
     print(f"naked body on the same frames: Chamfer {baseline['chamfer_cm']:.2f} cm; wrote {json_path}, {png_path}")

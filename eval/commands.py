@@ -150,11 +150,12 @@ class SynthScansCommand(ScanSetConfig):
     """Generate synthetic clothed-human scans (scan.ply + meta.json per folder), resumable."""
 
     output: Path = field(default=Path("out/scans"), metadata={"help": "output folder", "aliases": ("-o",)})
+    force: bool = field(default=False, metadata={"help": "redo every scan, also in a folder made with other settings"})
 
     def main(self) -> int:
         from .synth import write_scan_set
 
-        counts = write_scan_set(self.output, self)
+        counts = write_scan_set(self.output, self, force=self.force)
         print(f"{self.output}: {counts['written']} scans written, {counts['skipped']} already complete")
         return 0
 

@@ -29,7 +29,6 @@ import json
 import os
 import shutil
 import tempfile
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -37,8 +36,8 @@ from typing import Sequence
 import numpy as np
 
 from recon.camera import OrthographicCamera
-from recon.errors import InputError
-from recon.parallel import worker_context
+from recon.errors import InputError, Interrupted
+from recon.parallel import run_jobs
 from recon.render import Lighting, Renderer, normal_to_image
 from recon.single_image_set import file_name
 
@@ -277,21 +276,18 @@ def write_single_image_set(scan_dirs: Sequence[Path], out_dir: Path, cfg: Single
                 "writes them)"
             )
     total = len(views) * len(scan_dirs)
-    written = 0
     from tqdm import tqdm
 
     bar = tqdm(total=total, desc="rendering views", unit="view", disable=not progress)
     jobs = [(str(d), str(out_dir / d.name), views, cfg, i) for i, d in enumerate(scan_dirs)]
-    if cfg.workers == 1:
-        for job in jobs:
-            n = _render_scan(*job)
-            written += n
-            bar.update(len(views))
-    else:
-        with ProcessPoolExecutor(max_workers=cfg.workers, mp_context=worker_context()) as pool:
-            futures = {pool.submit(_render_scan, *job): job for job in jobs}
-            for fut in as_completed(futures):
-                written += fut.result()
-                bar.update(len(views))
-    bar.close()
+    finished: list[int] = []
+    try:
+        run_jobs(_render_scan, jobs, workers=cfg.workers,
+                 on_result=lambda n: (finished.append(n), bar.update(len(views))))
+    except KeyboardInterrupt:
+        raise Interrupted(f"views of {len(finished)} of {len(jobs)} scans are complete in {out_dir} (finished views "
+                          "are kept); the same command resumes the rest") from None
+    finally:
+        bar.close()
+    written = sum(finished)
     return {"scans": len(scan_dirs), "views_per_scan": len(views), "views_written": written, "views_skipped": total - written}

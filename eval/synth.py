@@ -4,17 +4,21 @@ Scan ``i`` of a run with seed ``S`` is ``random_scan_spec(S + i)`` written to
 ``DIR/scan_<i>``; a scan folder is complete once its ``meta.json`` exists (written
 last by :func:`eval.scans.save_scan`), so an interrupted run resumes where it
 stopped and never mistakes a half-written scan for a finished one.
+
+``DIR/synth.json`` records the settings that make the scans (seed, tiny, voxel size):
+a run into a folder made with other settings is refused (``--force`` redoes every
+scan), so one folder never mixes two sets. A larger ``--count`` extends a set.
 """
 
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
 from recon.errors import InputError
-from recon.parallel import worker_context
+from recon.parallel import run_jobs
 
 __all__ = ["ScanSetConfig", "write_scan_set", "scan_folder_name"]
 
@@ -38,6 +42,13 @@ class ScanSetConfig:
             raise InputError(f"seed: expected a non-negative integer, got {self.seed}")
         if self.workers < 1:
             raise InputError(f"workers: expected at least 1, got {self.workers}")
+        from eval.scans import random_scan_spec
+
+        random_scan_spec(self.seed, tiny=self.tiny, voxel_size=self.voxel_size)  # the workers' own checks, up front
+
+    def record(self) -> dict:
+        """What decides the scans' content (the count only decides how many)."""
+        return {"seed": self.seed, "tiny": self.tiny, "voxel_size": self.voxel_size}
 
 
 def scan_folder_name(index: int) -> str:
@@ -53,31 +64,62 @@ def _make_scan(seed: int, folder: str, tiny: bool, voxel_size: Optional[float]) 
     return {"folder": folder, "seconds": scan.meta.get("timings", {}).get("total")}
 
 
-def write_scan_set(out_dir: Path, cfg: ScanSetConfig, *, progress: bool = True) -> dict:
-    """Generate ``cfg.count`` scans into ``out_dir`` (created if its parent exists)."""
-    cfg.validate()
-    from recon.io import prepare_output_folder
+SET_RECORD = "synth.json"
 
+
+def _check_same_set(out_dir: Path, cfg: ScanSetConfig) -> None:
+    """Refuse to resume a folder whose scans were made with other settings: those in its
+    record, and the seed in each finished scan's ``meta.json`` (folders from before the
+    record have only these)."""
+    wanted, found = cfg.record(), {}
+    record_path = out_dir / SET_RECORD
+    if record_path.is_file():
+        try:
+            found = json.loads(record_path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise InputError(f"{record_path}: not a readable record of the scan settings ({exc}); "
+                             "pass --force to redo the scans") from None
+    differ = [f"{k} {found[k]!r} (this run: {wanted[k]!r})" for k in wanted if k in found and found[k] != wanted[k]]
+    if not differ:
+        for meta in sorted(out_dir.glob("scan_*/meta.json")):
+            index = meta.parent.name.removeprefix("scan_")
+            seed = json.loads(meta.read_text()).get("seed") if index.isdigit() else None
+            if isinstance(seed, int) and seed != cfg.seed + int(index):
+                differ = [f"seed {seed - int(index)} ({meta.parent.name} has seed {seed}; this run: {cfg.seed})"]
+                break
+    if differ:
+        raise InputError(f"scan folder {out_dir}: its scans were made with {', '.join(differ)}; expected the same "
+                         "settings to resume (pass --force to redo every scan, or write to another folder)")
+
+
+def write_scan_set(out_dir: Path, cfg: ScanSetConfig, *, progress: bool = True, force: bool = False) -> dict:
+    """Generate ``cfg.count`` scans into ``out_dir`` (created if its parent exists).
+    Every setting is checked before the folder is created; finished scans are kept unless
+    ``force``, and a folder made with other settings is refused (module doc)."""
+    cfg.validate()
+    from recon.errors import Interrupted
+    from recon.io import prepare_output_folder, remove_stale_temporaries, write_json
+
+    if Path(out_dir).is_dir() and not force:
+        _check_same_set(Path(out_dir), cfg)
     out_dir = prepare_output_folder(out_dir)
+    write_json(cfg.record(), out_dir / SET_RECORD, force=True)
     jobs = []
     for i in range(cfg.count):
         folder = out_dir / scan_folder_name(i)
-        if not (folder / "meta.json").is_file():
+        remove_stale_temporaries(folder)  # left by a kill mid-write
+        if force or not (folder / "meta.json").is_file():
             jobs.append((cfg.seed + i, str(folder), cfg.tiny, cfg.voxel_size))
     from tqdm import tqdm
 
     bar = tqdm(total=cfg.count, initial=cfg.count - len(jobs), desc="scans", unit="scan", disable=not progress)
-    seconds = []
+    seconds: list = []
     try:
-        if cfg.workers == 1 or len(jobs) <= 1:
-            for job in jobs:
-                seconds.append(_make_scan(*job)["seconds"])
-                bar.update(1)
-        else:
-            with ProcessPoolExecutor(max_workers=min(cfg.workers, len(jobs)), mp_context=worker_context()) as pool:
-                for fut in as_completed([pool.submit(_make_scan, *job) for job in jobs]):
-                    seconds.append(fut.result()["seconds"])
-                    bar.update(1)
+        run_jobs(_make_scan, jobs, workers=cfg.workers, on_result=lambda r: (seconds.append(r["seconds"]), bar.update(1)))
+    except KeyboardInterrupt:
+        done = cfg.count - len(jobs) + len(seconds)
+        raise Interrupted(f"{done} of {cfg.count} scans are complete in {out_dir}; the same command resumes the "
+                          "rest") from None
     finally:
         bar.close()
     return {"scans": cfg.count, "written": len(jobs), "skipped": cfg.count - len(jobs), "seconds": seconds}

@@ -27,15 +27,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from recon.camera import PinholeCamera, ring_rig
-from recon.errors import InputError
-from recon.parallel import worker_context
+from recon.errors import InputError, Interrupted
+from recon.parallel import run_jobs
 
 __all__ = ["VideoConfig", "write_video_set", "camera_folder"]
 
@@ -165,16 +164,13 @@ def write_video_set(out_dir: Path, cfg: VideoConfig, *, progress: bool = True, f
     from tqdm import tqdm
 
     bar = tqdm(total=cfg.frames, initial=cfg.frames - len(todo), desc="video frames", unit="frame", disable=not progress)
+    finished: list[int] = []
     try:
-        if cfg.workers == 1 or len(todo) <= 1:
-            for f in todo:
-                _render_frame(str(out_dir), cfg, f)
-                bar.update(1)
-        else:
-            with ProcessPoolExecutor(max_workers=min(cfg.workers, len(todo)), mp_context=worker_context()) as pool:
-                for fut in as_completed([pool.submit(_render_frame, str(out_dir), cfg, f) for f in todo]):
-                    fut.result()
-                    bar.update(1)
+        run_jobs(_render_frame, [(str(out_dir), cfg, f) for f in todo], workers=cfg.workers,
+                 on_result=lambda f: (finished.append(f), bar.update(1)))
+    except KeyboardInterrupt:
+        raise Interrupted(f"{cfg.frames - len(todo) + len(finished)} of {cfg.frames} frames are complete in "
+                          f"{out_dir}; the same command resumes the rest") from None
     finally:
         bar.close()
     cams = cfg.cameras()

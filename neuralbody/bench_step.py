@@ -50,7 +50,7 @@ class BenchVideoStepCommand:
 
 
 def run_bench_video_step(cmd: BenchVideoStepCommand) -> int:
-    from recon.io import check_output_path, prepare_output_folder, write_json
+    from recon.io import check_output_files, prepare_output_folder, write_json
     from recon.video_set import read_video_set
 
     from .config import named_config
@@ -65,8 +65,7 @@ def run_bench_video_step(cmd: BenchVideoStepCommand) -> int:
     if cmd.steps < 1:
         raise InputError(f"steps: expected at least 1, got {cmd.steps}")
     model_cfgs = [named_config(c) for c in cmd.configs]  # refuses unknown names
-    out = prepare_output_folder(cmd.output_dir)
-    json_path = check_output_path(out / "bench_video_step.json", force=cmd.force, suffixes=(".json",))
+    [json_path] = check_output_files(cmd.output_dir, ["bench_video_step.json"], force=cmd.force)
     if cmd.threads:
         torch.set_num_threads(cmd.threads)
     root = Path(cmd.video)
@@ -109,6 +108,7 @@ def run_bench_video_step(cmd: BenchVideoStepCommand) -> int:
     record = {"benchmark": "recon bench video-step", "video": str(root), "frames": video.frames, "views": video.views,
               "steps": cmd.steps, "rays_per_step": cmd.rays_per_step, "samples_per_ray": cmd.samples_per_ray,
               "edge_px": cmd.edge_px, "band_m": cmd.band_m, "threads": torch.get_num_threads(), "rows": rows}
+    prepare_output_folder(cmd.output_dir)
     write_json(record, json_path, force=cmd.force)
     for r in rows:
         extra = [f"{r['speedup_vs_box']:.2f}x vs box" if r["speedup_vs_box"] else "",

@@ -137,8 +137,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ReconError as exc:
         print(f"recon: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("recon: interrupted; no partial output was left behind", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        # a resumable job says what it kept; other verbs write every output atomically
+        print(f"recon: interrupted; {exc or 'no partial output was left behind'}", file=sys.stderr)
         return 130
 
 

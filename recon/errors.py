@@ -37,6 +37,11 @@ class MissingDependencyError(ReconError, ImportError):
     optional package is missing (trimesh's approach)."""
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a resumable job; the message says what was kept and how to go on
+    (the CLI prints it instead of its generic note)."""
+
+
 def require(module: str, purpose: str):
     """Import ``module`` or raise :class:`MissingDependencyError` naming ``purpose``."""
     import importlib

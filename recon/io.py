@@ -44,6 +44,7 @@ import contextlib
 import json
 import os
 import pathlib
+import re
 import struct
 import tempfile
 import warnings
@@ -61,6 +62,8 @@ __all__ = [
     "MESH_SUFFIXES",
     "OBJ_DIGITS",
     "atomic_output",
+    "check_output_files",
+    "remove_stale_temporaries",
     "atomic_write",
     "check_output_path",
     "current_umask",
@@ -151,6 +154,23 @@ def check_output_path(
     return target
 
 
+def check_output_files(folder: PathLike, names: Sequence[str], *, force: bool = False) -> list[pathlib.Path]:
+    """``folder/name`` for each of ``names``, checked as :func:`check_output_path` checks
+    a file (an existing one is refused unless ``force``), without creating ``folder``
+    (its parent must exist): a run rejected after this leaves nothing behind. Create the
+    folder with :func:`prepare_output_folder` when the first output is written."""
+    folder = pathlib.Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"output folder {folder} exists and is not a folder")
+    if not folder.exists():
+        if not folder.parent.is_dir():
+            raise InputError(f"output folder {folder}: its parent {folder.parent} does not exist")
+        if not os.access(folder.parent, os.W_OK | os.X_OK):
+            raise InputError(f"output folder {folder}: its parent {folder.parent} is not writable")
+        return [folder / n for n in names]
+    return [check_output_path(folder / n, force=force, suffixes=(pathlib.Path(n).suffix,)) for n in names]
+
+
 def prepare_output_folder(path: PathLike) -> pathlib.Path:
     """The output folder of a long, resumable job: created if missing (its parent must
     exist, so a typo in a path is an error, not a new tree), and checked writable."""
@@ -163,6 +183,25 @@ def prepare_output_folder(path: PathLike) -> pathlib.Path:
     if not os.access(folder, os.W_OK | os.X_OK):
         raise InputError(f"output folder {folder} is not writable")
     return folder
+
+
+#: Names :func:`atomic_output` gives its temporary files (``.<name>.<8 random>.tmp<suffix>``).
+_TEMPORARY_NAME = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$")
+
+
+def remove_stale_temporaries(folder: PathLike) -> list[pathlib.Path]:
+    """Remove the temporary files an interrupted :func:`atomic_output` left in ``folder``
+    (a process killed mid-write cannot clean up after itself). Only names of that exact
+    pattern are touched; returns what was removed."""
+    folder = pathlib.Path(folder)
+    removed = []
+    if folder.is_dir():
+        for path in folder.iterdir():
+            if _TEMPORARY_NAME.match(path.name) and path.is_file():
+                with contextlib.suppress(FileNotFoundError):
+                    path.unlink()
+                    removed.append(path)
+    return removed
 
 
 def current_umask() -> int:

@@ -33,3 +33,37 @@ def test_cli_and_bad_input(tmp_path, capsys):
     assert "count: expected at least 1" in capsys.readouterr().err
     with pytest.raises(InputError, match="parent"):
         write_scan_set(tmp_path / "no" / "x", ScanSetConfig(count=1))
+
+
+def test_resume_checks_the_settings_and_cleans_up(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "s"
+    assert main(["synth", "scans", "--count", "1", "--seed", "3", "--tiny", "--workers", "1", "-o", str(out)]) == 0
+    assert json.loads((out / "synth.json").read_text()) == {"seed": 3, "tiny": True, "voxel_size": None}
+    capsys.readouterr()
+    # another seed into the same folder: refused, naming what differs
+    assert main(["synth", "scans", "--count", "2", "--seed", "50", "--tiny", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "made with seed 3 (this run: 50)" in err and "--force" in err
+    # a folder from before the record: the scans' own seeds are checked
+    (out / "synth.json").unlink()
+    assert main(["synth", "scans", "--count", "2", "--seed", "50", "--tiny", "-o", str(out)]) == 2
+    assert "seed 3 (scan_00000 has seed 3; this run: 50)" in capsys.readouterr().err
+    # a temporary file left by a kill mid-write is removed; a larger count extends the set
+    stale = out / scan_folder_name(0) / ".scan.ply.ab12cd34.tmp.ply"
+    stale.write_bytes(b"half a mesh")
+    monkeypatch.setattr("eval.synth._make_scan", lambda seed, folder, tiny, voxel: {"seconds": 0.0, "seed": seed})
+    assert main(["synth", "scans", "--count", "2", "--seed", "3", "--tiny", "--workers", "1", "-o", str(out)]) == 0
+    assert not stale.exists() and "1 scans written, 1 already complete" in capsys.readouterr().out
+
+
+def test_rejected_and_interrupted_runs_say_what_they_left(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "bad"
+    assert main(["synth", "scans", "--count", "1", "--voxel-size", "5", "-o", str(out)]) == 2
+    assert "voxel_size: expected metres" in capsys.readouterr().err and not out.exists()
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("eval.synth.run_jobs", interrupted)
+    assert main(["synth", "scans", "--count", "2", "--tiny", "-o", str(tmp_path / "s")]) == 130
+    assert "interrupted; 0 of 2 scans are complete" in capsys.readouterr().err

@@ -262,3 +262,19 @@ def test_extract_of_an_inside_out_mesh_turns_it_around(tmp_path, capsys):
     assert "inside-out" in capsys.readouterr().err
     mesh = read_mesh(out)
     assert mesh.is_watertight and mesh.volume == pytest.approx(sphere.volume, rel=0.05)
+
+
+@pytest.mark.parametrize("argv", [
+    ["bench", "extract", "--resolutions", "3", "--output-dir", "{out}"],
+    ["bench", "digitize", "--views", "{tmp}/nowhere", "--output-dir", "{out}"],
+    ["bench", "video", "{tmp}/no.safetensors", "--output-dir", "{out}"],
+    ["bench", "video-step", "{tmp}/no_video", "--output-dir", "{out}"],
+    ["bench", "video-curve", "{tmp}/no_run", "--output-dir", "{out}"],
+    ["train", "pifu", "{tmp}/nowhere", "-o", "{out}"],
+    ["train", "neuralbody", "{tmp}/nowhere", "-o", "{out}"],
+    ["synth", "scans", "--voxel-size", "5", "-o", "{out}"],
+])
+def test_rejected_runs_leave_no_output_folder(tmp_path, capsys, argv):
+    out = tmp_path / "out"
+    assert main([a.format(out=out, tmp=tmp_path) for a in argv]) == 2
+    assert "recon: error:" in capsys.readouterr().err and not out.exists()
