@@ -13,9 +13,12 @@ from __future__ import annotations
 import gc
 import os
 import platform
+import statistics
+import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from recon.errors import InputError
 from recon.extract import ExtractConfig, Extractor
@@ -183,3 +186,51 @@ def _chart(rows: list[dict], path: Path, force: bool) -> None:
     with atomic_output(path, force=force, suffixes=(".png",)) as tmp:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
+
+
+def _busy(seconds: float) -> None:
+    """One core of artificial load (a worker of ``bench extract-repeat --load-workers``)."""
+    end = time.perf_counter() + seconds
+    x = 0.0
+    while time.perf_counter() < end:
+        x = (x + 1.0) * 0.999
+
+
+def run_bench_extract_repeat(cmd) -> int:
+    """Extract the same field adaptively and densely ``cmd.runs`` times (optionally beside
+    busy worker processes) and count the runs whose sign grids differ: the loop that found
+    the VML sqrt fault behind the once-flaky torus case (docs/EXTRACTION.md)."""
+    import multiprocessing
+
+    from recon.field import field_from_spec
+
+    [json_path] = check_output_files(cmd.output_dir, ["bench_extract_repeat.json"], force=cmd.force)
+    if cmd.runs < 1 or cmd.load_workers < 0:
+        raise InputError(f"runs, load_workers: expected >= 1 and >= 0, got {cmd.runs} and {cmd.load_workers}")
+    field = field_from_spec(cmd.field_spec)
+    ctx = multiprocessing.get_context("spawn")
+    load = [ctx.Process(target=_busy, args=(3600.0,), daemon=True) for _ in range(cmd.load_workers)]
+    for p in load:
+        p.start()
+    failures, seconds = [], []
+    try:
+        dense = Extractor(ExtractConfig(resolution=cmd.resolution, dense=True, progress=False)).extract(
+            field, keep_grid=True).sign_grid
+        for run in range(cmd.runs):
+            t0 = time.perf_counter()
+            adaptive = Extractor(ExtractConfig(resolution=cmd.resolution, progress=False)).extract(field, keep_grid=True)
+            seconds.append(time.perf_counter() - t0)
+            wrong = int((adaptive.sign_grid != dense).sum())
+            if wrong:
+                failures.append({"run": run, "samples_differing": wrong})
+    finally:
+        for p in load:
+            p.terminate()
+    prepare_output_folder(cmd.output_dir)
+    record = {"field": cmd.field_spec, "resolution": cmd.resolution, "runs": cmd.runs, "load_workers": cmd.load_workers,
+              "torch_threads": torch.get_num_threads(), "failures": failures,
+              "median_seconds": statistics.median(seconds)}
+    write_json(record, json_path, force=cmd.force)
+    print(f"{cmd.field_spec} at {cmd.resolution}: {len(failures)} of {cmd.runs} adaptive runs differ from dense "
+          f"(beside {cmd.load_workers} busy processes); wrote {json_path}")
+    return 1 if failures else 0

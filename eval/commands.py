@@ -43,6 +43,24 @@ class BenchExtractCommand:
 
 
 @dataclass
+class BenchExtractRepeatCommand:
+    """Repeat one adaptive extraction against the dense one and count the runs that differ (a diagnostic, JSON)."""
+
+    field_spec: str = field(default="torus", metadata={"help": "the field: sphere, box, torus, capsules or mesh:PATH",
+                                                       "flag": "--field"})
+    resolution: int = field(default=48, metadata={"help": "grid resolution"})
+    runs: int = field(default=200, metadata={"help": "adaptive extractions to compare with the dense one"})
+    load_workers: int = field(default=2, metadata={"help": "busy processes beside the loop (load exposed the fault)"})
+    output_dir: Path = field(default=Path("out/bench_extract_repeat"), metadata={"help": "folder for the JSON"})
+    force: bool = field(default=False, metadata={"help": "overwrite an existing record"})
+
+    def main(self) -> int:
+        from .bench_extract import run_bench_extract_repeat
+
+        return run_bench_extract_repeat(self)
+
+
+@dataclass
 class BenchRenderCommand:
     """Benchmark the CPU renderer: milliseconds per view of an anny body (JSON)."""
 

@@ -59,6 +59,9 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
     "bench": ("Benchmarks that print figures and write JSON (+ a chart).", {
         "extract": ("eval.commands:BenchExtractCommand",
                     "Benchmark adaptive vs dense extraction on a posed anny body (JSON + PNG chart)."),
+        "extract-repeat": ("eval.commands:BenchExtractRepeatCommand",
+                           "Repeat one adaptive extraction against the dense one and count the runs that differ "
+                           "(a diagnostic, JSON)."),
         "render": ("eval.commands:BenchRenderCommand",
                    "Benchmark the CPU renderer: milliseconds per view of an anny body (JSON)."),
         "eval": ("eval.commands:BenchEvalCommand",

@@ -278,3 +278,11 @@ def test_rejected_runs_leave_no_output_folder(tmp_path, capsys, argv):
     out = tmp_path / "out"
     assert main([a.format(out=out, tmp=tmp_path) for a in argv]) == 2
     assert "recon: error:" in capsys.readouterr().err and not out.exists()
+
+
+def test_bench_extract_repeat_counts_runs(tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert main(["bench", "extract-repeat", "--field", "sphere", "--resolution", "24", "--runs", "2",
+                 "--load-workers", "0", "--output-dir", str(out)]) == 0
+    record = json.loads((out / "bench_extract_repeat.json").read_text())
+    assert record["runs"] == 2 and record["failures"] == [] and "0 of 2 adaptive runs differ" in capsys.readouterr().out
