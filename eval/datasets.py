@@ -239,6 +239,9 @@ def _render_scan(scan_dir: str, out_dir: str, views: list, cfg: SingleImageSetCo
         return 0
     mesh = read_mesh(scan_dir / "scan.ply")
     (out_dir / "views").mkdir(parents=True, exist_ok=True)
+    for stale in (out_dir / "views").glob(".*"):  # a view folder being written when a run was killed
+        if stale.is_dir():
+            shutil.rmtree(stale, ignore_errors=True)
     for name in ("scan.ply", "meta.json"):
         if (scan_dir / name).is_file() and not (out_dir / name).is_file():
             tmp = out_dir / f".{name}.tmp"

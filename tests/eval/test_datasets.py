@@ -110,6 +110,7 @@ def test_resume_skips_finished_views_and_ignores_half_written(tmp_path, scan_dir
     counts = write_single_image_set(scan_dirs[:1], out, cfg, progress=False)
     assert counts["views_written"] == 1 and counts["views_skipped"] == 2
     np.testing.assert_array_equal(_read(target / "rgb_32.png"), rgb_before)  # same seed -> same view
+    assert not (out / "scan_000" / "views" / f".{target.name}.crashed").exists()  # the next run clears it
     assert write_single_image_set(scan_dirs[:1], out, cfg, progress=False)["views_written"] == 0
 
 
