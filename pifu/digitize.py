@@ -10,10 +10,15 @@ taken to a world frame:
   is taken at camera depth ``width / scale`` (where
   :meth:`~recon.camera.OrthographicCamera.turntable` puts its look-at point) unless
   ``subject_depth_m`` says otherwise;
-* without one: the image's own orthographic camera frame: origin at the image centre
-  on the subject's centre plane, x right, y down (image axes), z away from the
-  viewer, metres at a scale that makes the subject's mask box ``subject_size_m`` tall
-  or wide (its larger side; default 1.7 m).
+* without one, by default (``frame="upright"``): a Y-up, right-handed frame in
+  metres, so that any viewer shows the person standing: x to the image's right, y up,
+  z towards the viewer (the subject faces +Z, as the synthetic scans do); the mask
+  box's centre column at x = 0, its bottom edge (the feet) at y = 0, the subject's
+  centre plane at z = 0. The scale makes the mask box ``subject_size_m`` tall or wide
+  (its larger side; default 1.7 m);
+* without one, with ``frame="image"``: the image's own orthographic camera frame:
+  origin at the image centre on the subject's centre plane, x right, y down (image
+  axes), z away from the viewer, metres at the same scale.
 
 Depth carving. A model with depth maps (``PifuConfig.depth_maps``) predicts where
 the subject begins and ends along each pixel's ray. With a depth margin, occupancy
@@ -219,6 +224,20 @@ def image_camera(loaded: LoadedImage, subject_size_m: float) -> OrthographicCame
     return OrthographicCamera(np.eye(3), np.zeros(3), side / subject_size_m, w / 2, h / 2, w, h)
 
 
+#: Output frames without a camera (the module doc).
+OUTPUT_FRAMES = ("upright", "image")
+
+
+def upright_transform(loaded: LoadedImage, full_frame: ViewFrame) -> np.ndarray:
+    """(4, 4): the image camera's frame (x right, y down, z away) → the upright frame:
+    a half turn about x (y up, z towards the viewer), then the mask box's centre column
+    to x = 0 and its bottom edge to y = 0."""
+    rows, cols = np.flatnonzero(loaded.mask.any(1)), np.flatnonzero(loaded.mask.any(0))
+    x_mid = ((cols[0] + cols[-1] + 1) / 2 - full_frame.cx) / full_frame.scale
+    y_feet = (rows[-1] + 1 - full_frame.cy) / full_frame.scale
+    return rigid_transform(np.diag([1.0, -1.0, -1.0]), np.array([-x_mid, y_feet, 0.0]))
+
+
 def prepare_image(loaded: LoadedImage, cfg: PifuConfig, camera=None, *, subject_depth_m: float | None = None,
                   subject_size_m: float = DEFAULT_SUBJECT_SIZE_M) -> PreparedImage:
     """Crop and scale the subject as in training (:func:`pifu.image.subject_box`)."""
@@ -290,12 +309,16 @@ class Reconstructor:
 
     def field(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
               subject_depth_m: float | None = None, subject_size_m: float = DEFAULT_SUBJECT_SIZE_M,
-              max_image_pixels: int | None = MAX_IMAGE_PIXELS, **overrides) -> MethodField:
+              max_image_pixels: int | None = MAX_IMAGE_PIXELS, output_frame: str = "upright",
+              **overrides) -> MethodField:
         """Image file → the field with its world transform and vertex colours, for
         :func:`recon.pipeline.field_to_mesh`. ``mask``: a mask file, or an (H, W) array of
         the image's size (default: the image's alpha, else GrabCut; see
         :func:`recon.image.load_subject`; files whose header claims more than
-        ``max_image_pixels`` are refused). ``overrides``: :meth:`settings`."""
+        ``max_image_pixels`` are refused). ``output_frame``: without a camera, "upright"
+        or "image" (the module doc). ``overrides``: :meth:`settings`."""
+        if output_frame not in OUTPUT_FRAMES:
+            raise InputError(f"output_frame: expected one of {list(OUTPUT_FRAMES)}, got {output_frame!r}")
         inference = self.settings(**overrides)
         t0 = time.perf_counter()
         loaded = load_subject(image, mask, max_pixels=max_image_pixels)
@@ -305,6 +328,15 @@ class Reconstructor:
         fld = self.encode(prepared, inference)
         t_enc = time.perf_counter()
         frame = prepared.frame
+        # camera metres -> world: X = R^T (Xc - t)
+        base = to_world = rigid_transform(frame.R.T, -frame.R.T @ frame.t)
+        frame_name = "camera world frame"
+        if camera is None and output_frame == "upright":
+            to_world = upright_transform(loaded, prepared.full_frame) @ base
+            frame_name = "upright (x right, y up, feet at y = 0, facing +Z; m)"
+        elif camera is None:
+            frame_name = "image orthographic camera frame (x right, y down, z away; m)"
+        from_world = base @ np.linalg.inv(to_world)  # output frame -> the image camera's world
         record = {
             "image": str(image),
             "mask_source": loaded.mask_source,
@@ -314,13 +346,10 @@ class Reconstructor:
             "fill": fld.fill_stats,
         }
         return MethodField(
-            fld,
-            # camera metres -> world: X = R^T (Xc - t)
-            to_world=rigid_transform(frame.R.T, -frame.R.T @ frame.t),
-            colors=lambda vertices: _image_colours(prepared, vertices),
-            frame="camera world frame" if camera is not None
-            else "image orthographic camera frame (x right, y down, z away; m)",
-            record=record, seconds={"prepare": t_prep - t0, "encode": t_enc - t_prep}, notes=list(loaded.notes))
+            fld, to_world=to_world,
+            # the colours are looked up in the image camera's own world frame
+            colors=lambda vertices: _image_colours(prepared, vertices @ from_world[:3, :3].T + from_world[:3, 3]),
+            frame=frame_name, record=record, seconds={"prepare": t_prep - t0, "encode": t_enc - t_prep}, notes=list(loaded.notes))
 
     def digitize(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
                  extract=None, post=None, colors: bool = True, subject_depth_m: float | None = None,

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
 
-from .errors import InputError
+from .errors import InputError, ReconError
 from .extract import ExtractConfig
 from .image import MAX_IMAGE_PIXELS
 from .post import PostConfig
@@ -141,6 +141,11 @@ class DigitizeCommand:
     subject_depth_m: Optional[float] = field(
         default=None, metadata={"help": "with a camera: camera depth of the subject's centre (default: width/scale)"}
     )
+    output_frame: Literal["upright", "image"] = field(
+        default="upright",
+        metadata={"flag": "--frame",
+                  "help": "without a camera, the mesh's frame: upright (y up, feet at y = 0, facing +Z, metres) or "
+                          "image (x right, y down, z away from the viewer, as the image's pixels)"})
     device: Literal["auto", "cpu", "cuda"] = field(
         default="auto", metadata={"help": "where the network runs (auto: CUDA when torch sees a GPU)"})
     post: PostConfig = field(default_factory=_default_post, metadata={"group": "post-processing"})
@@ -227,11 +232,12 @@ class DigitizeCommand:
                 source = model.field(
                     img, mask, load_camera(cam) if cam is not None else None, subject_depth_m=self.subject_depth_m,
                     subject_size_m=self.subject_size_m, max_image_pixels=self.max_image_pixels,
+                    output_frame=self.output_frame,
                     **self.surface.as_kwargs(),
                 )
                 result = field_to_mesh(source, extract, self.post, colors=self.colors)
                 write_mesh(result.mesh, out, force=self.force)
-            except InputError as exc:
+            except ReconError as exc:  # a bad input or a field without surface: the other images go on
                 if not folder:
                     raise
                 failed.append((img, str(exc)))

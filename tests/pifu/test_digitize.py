@@ -365,7 +365,7 @@ def test_calibration_writes_a_model_that_digitize_follows(tiny_set, tmp_path):
     assert rec.info["step"] == load().info["step"]  # the same weights, one more record
 
 
-def test_cli_folder_mode_checks_first_and_resumes(tmp_path, tiny_model_file, capsys, person_image, write_image):
+def test_cli_folder_mode_checks_first_and_resumes(tmp_path, capsys, person_image, write_image):
     """Folder mode: clashing names, a file as -o and a bad camera are refused before any
     output exists; a failing image is reported (exit 1) without stopping the others, and a
     re-run without --force redoes only what is missing."""
@@ -376,7 +376,7 @@ def test_cli_folder_mode_checks_first_and_resumes(tmp_path, tiny_model_file, cap
     imgs.mkdir(), masks.mkdir()
     write_image(imgs / "a.png", img), write_image(masks / "a.png", mask.astype(np.uint8) * 255)
     write_image(imgs / "b.png", img), write_image(masks / "b.png", np.zeros(mask.shape, np.uint8))  # empty: fails
-    ck = ["--checkpoint", str(tiny_model_file), "--resolution", "32", "--no-colors"]
+    ck = ["--resolution", "32", "--no-colors"]  # the shipped model: it finds a surface on this figure
 
     assert main(["digitize", str(imgs), "-o", str(tmp_path / "a.ply"), *ck]) == 2
     assert "must be a folder" in capsys.readouterr().err and not (tmp_path / "a.ply").exists()
@@ -399,3 +399,26 @@ def test_cli_folder_mode_checks_first_and_resumes(tmp_path, tiny_model_file, cap
     assert main(["digitize", str(imgs), "--mask", str(masks), "-o", str(out), *ck]) == 0
     assert "kept 1 mesh(es)" in capsys.readouterr().err
     assert (out / "b.ply").is_file() and (out / "a.ply").stat().st_mtime_ns == first  # not redone
+
+
+def test_without_a_camera_the_mesh_stands_upright(tmp_path):
+    """Default frame: y up with the feet at y = 0, x centred, facing +Z; the same mesh as
+    the image frame's, turned half a turn about x and shifted, with the same colours."""
+    from recon.cli import main
+    from recon.io import read_mesh
+
+    args = [str(EXAMPLE / "rgb.png"), "--mask", str(EXAMPLE / "mask.png"), "--resolution", "64"]
+    assert main(["digitize", *args, "-o", str(tmp_path / "up.ply")]) == 0
+    assert main(["digitize", *args, "--frame", "image", "-o", str(tmp_path / "img.ply")]) == 0
+    up, img = read_mesh(tmp_path / "up.ply"), read_mesh(tmp_path / "img.ply")
+    flipped = img.vertices * [1, -1, -1]
+    shift = up.vertices[0] - flipped[0]
+    np.testing.assert_allclose(up.vertices, flipped + shift, atol=1e-6)
+    np.testing.assert_array_equal(up.visual.vertex_colors, img.visual.vertex_colors)
+    lo, hi = up.bounds
+    assert abs(lo[1]) < 0.05 and hi[1] == pytest.approx(1.7, abs=0.1)  # feet on the floor, head at the top
+    mask = cv2.imread(str(EXAMPLE / "mask.png"), 0) > 127
+    rows = np.flatnonzero(mask.any(1))
+    head_width = np.flatnonzero(mask[rows[0] + 5]).size  # a few pixels below the top of the mask: the head
+    top = up.vertices[up.vertices[:, 1] > hi[1] - 0.05]
+    assert np.ptp(top[:, 0]) < 2 * head_width * 1.7 / (rows[-1] + 1 - rows[0])  # the narrow end is up
