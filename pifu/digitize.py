@@ -57,7 +57,7 @@ import torch
 from recon.camera import OrthographicCamera
 from recon.errors import InputError
 from recon.field import Bounds, Field, FieldKind
-from recon.image import MAX_IMAGE_PIXELS, LoadedImage, load_subject
+from recon.image import MAX_IMAGE_PIXELS, LoadedImage, load_subject, write_mask
 from recon.pipeline import MeshResult, MethodField, field_to_mesh, rigid_transform
 
 from .config import InferenceConfig, PifuConfig
@@ -310,18 +310,22 @@ class Reconstructor:
     def field(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
               subject_depth_m: float | None = None, subject_size_m: float = DEFAULT_SUBJECT_SIZE_M,
               max_image_pixels: int | None = MAX_IMAGE_PIXELS, output_frame: str = "upright",
-              **overrides) -> MethodField:
+              save_mask: str | Path | None = None, **overrides) -> MethodField:
         """Image file → the field with its world transform and vertex colours, for
         :func:`recon.pipeline.field_to_mesh`. ``mask``: a mask file, or an (H, W) array of
         the image's size (default: the image's alpha, else GrabCut; see
         :func:`recon.image.load_subject`; files whose header claims more than
         ``max_image_pixels`` are refused). ``output_frame``: without a camera, "upright"
-        or "image" (the module doc). ``overrides``: :meth:`settings`."""
+        or "image" (the module doc). ``save_mask``: write the mask used there (PNG at the
+        file's size; rewritten if it exists). ``overrides``: :meth:`settings`."""
         if output_frame not in OUTPUT_FRAMES:
             raise InputError(f"output_frame: expected one of {list(OUTPUT_FRAMES)}, got {output_frame!r}")
         inference = self.settings(**overrides)
         t0 = time.perf_counter()
         loaded = load_subject(image, mask, max_pixels=max_image_pixels)
+        if save_mask is not None:
+            write_mask(loaded.mask, save_mask, loaded.original_size, force=True)
+            loaded.notes.append(f"image {image}: the mask used is saved in {save_mask}")
         prepared = prepare_image(loaded, self.config, camera, subject_depth_m=subject_depth_m,
                                  subject_size_m=subject_size_m)
         t_prep = time.perf_counter()

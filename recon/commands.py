@@ -13,12 +13,11 @@ from typing import Literal, Optional
 
 from .errors import InputError, ReconError
 from .extract import ExtractConfig
-from .image import MAX_IMAGE_PIXELS
+from .image import IMAGE_SUFFIXES, MAX_IMAGE_PIXELS
 from .post import PostConfig
 
 __all__ = ["ExtractCommand", "DigitizeCommand", "SurfaceOverrides", "IMAGE_SUFFIXES"]
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 
 def _print_written(path: Path, record: dict) -> None:
@@ -114,9 +113,15 @@ class DigitizeCommand:
     method: str = field(default="pifu", metadata={"help": "the single-image method (recon.methods)"})
     mask: Optional[Path] = field(
         default=None,
-        metadata={"help": "subject mask (white = person), or a folder of masks named like the images; "
-                          "default: the alpha channel, else GrabCut seeded by a model of the background"},
+        metadata={"help": "subject mask (white = person), or a folder of masks named like the images; default: "
+                          "NAME_mask.png (or .jpg, ...) beside NAME.png, as PIFu's samples come (such files are "
+                          "never digitized themselves), else the alpha channel if it is a matte, else automatic "
+                          "segmentation (GrabCut seeded by a model of the background)"},
     )
+    save_mask: Optional[Path] = field(
+        default=None,
+        metadata={"help": "write the mask actually used here (a .png; for a folder of images, a folder of "
+                          "<image stem>.png, rewritten with its mesh), at the image's size, to check it"})
     camera: Optional[Path] = field(
         default=None,
         metadata={"help": "camera JSON (as recon synth writes): the mesh comes out in its world frame; or a folder "
@@ -159,16 +164,27 @@ class DigitizeCommand:
         header against ``--max-image-pixels``, its mask and camera file), then the outputs:
         a rejected run writes nothing, not even an empty folder."""
         from .camera import load_camera
-        from .image import check_image_pixels
+        from .image import MASK_SUFFIX, check_image_pixels, is_mask_name, sibling_mask
         from .io import MESH_SUFFIXES, check_output_path
 
         if not self.image.exists():
             raise InputError(f"image {self.image}: no such file or folder")
         if not self.image.is_dir():
+            if self.save_mask is not None:
+                check_output_path(self.save_mask, force=self.force, suffixes=(".png",))
             return [(self.image, self.mask, self.camera, check_output_path(self.output, force=self.force))]
-        images = sorted(p for p in self.image.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+        files = sorted(p for p in self.image.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+        images = [p for p in files if not is_mask_name(p)]  # PIFu's NAME_mask.png are masks, never people
+        stems = {p.stem for p in images}
+        for p in files:
+            if is_mask_name(p) and p.stem.removesuffix(MASK_SUFFIX) not in stems:
+                print(f"note: skipped {p.name}: named like a mask (NAME{MASK_SUFFIX}) with no NAME image beside it",
+                      file=sys.stderr)
         if not images:
             raise InputError(f"image folder {self.image}: no images inside (expected {', '.join(IMAGE_SUFFIXES)})")
+        if self.save_mask is not None and self.save_mask.suffix:
+            raise InputError(f"--save-mask {self.save_mask}: IMAGE {self.image} is a folder, so --save-mask must "
+                             "be a folder too (one <image stem>.png per image)")
         if self.output.suffix.lower() in MESH_SUFFIXES:
             raise InputError(f"-o {self.output}: IMAGE {self.image} is a folder, so the output must be a folder "
                              f"(one <image stem>.ply per image), not a {self.output.suffix} file")
@@ -188,12 +204,13 @@ class DigitizeCommand:
         jobs = []
         for img in images:
             check_image_pixels(img, "image", self.max_image_pixels)
-            mask = None
+            mask = sibling_mask(img) if self.mask is None else None
             if self.mask is not None:
                 found = sorted(p for p in self.mask.iterdir() if p.stem == img.stem)
                 if not found:
                     raise InputError(f"mask folder {self.mask}: no mask for {img.name} (expected {img.stem}.<ext>)")
                 mask = found[0]
+            if mask is not None:
                 check_image_pixels(mask, "mask", self.max_image_pixels)
             cam = None
             if self.camera is not None:
@@ -203,6 +220,11 @@ class DigitizeCommand:
                 load_camera(cam)
             jobs.append((img, mask, cam, self.output / f"{img.stem}.ply"))
         return jobs
+
+    def _mask_path(self, image: Path, folder: bool) -> Optional[Path]:
+        if self.save_mask is None:
+            return None
+        return self.save_mask / f"{image.stem}.png" if folder else self.save_mask
 
     def main(self) -> int:
         from .camera import load_camera
@@ -222,6 +244,8 @@ class DigitizeCommand:
         folder = self.image.is_dir()
         if folder:
             prepare_output_folder(self.output)
+            if self.save_mask is not None:
+                prepare_output_folder(self.save_mask)
         records, failed, skipped = [], [], []
         for img, mask, cam, out in jobs:
             if folder and out.exists() and not self.force:
@@ -232,7 +256,7 @@ class DigitizeCommand:
                 source = model.field(
                     img, mask, load_camera(cam) if cam is not None else None, subject_depth_m=self.subject_depth_m,
                     subject_size_m=self.subject_size_m, max_image_pixels=self.max_image_pixels,
-                    output_frame=self.output_frame,
+                    output_frame=self.output_frame, save_mask=self._mask_path(img, folder),
                     **self.surface.as_kwargs(),
                 )
                 result = field_to_mesh(source, extract, self.post, colors=self.colors)

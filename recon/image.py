@@ -23,6 +23,10 @@ __all__ = [
     "read_mask",
     "load_subject",
     "mask_from_array",
+    "is_mask_name",
+    "sibling_mask",
+    "write_mask",
+    "IMAGE_SUFFIXES",
     "MAX_IMAGE_SIDE",
     "MAX_IMAGE_PIXELS",
     "MIN_SUBJECT_PX",
@@ -177,6 +181,44 @@ def mask_from_array(mask, shape: tuple[int, int]) -> np.ndarray:
     return m.astype(bool) if m.dtype == bool else m > 0.5
 
 
+#: PIFu's sample layout: ``name_mask.png`` (or another image suffix) beside ``name.png``.
+MASK_SUFFIX = "_mask"
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def is_mask_name(path: str | Path) -> bool:
+    """A file named like a mask in PIFu's layout (``<name>_mask.<image suffix>``)."""
+    path = Path(path)
+    return path.stem.endswith(MASK_SUFFIX) and path.suffix.lower() in IMAGE_SUFFIXES
+
+
+def sibling_mask(image: str | Path) -> Path | None:
+    """``<name>_mask.<ext>`` beside ``<name>.<ext>`` (PIFu's layout), the first of the
+    image suffixes that exists; None when there is none."""
+    image = Path(image)
+    for suffix in (image.suffix, *IMAGE_SUFFIXES):
+        candidate = image.with_name(f"{image.stem}{MASK_SUFFIX}{suffix}")
+        if candidate.is_file() and candidate != image:
+            return candidate
+    return None
+
+
+def write_mask(mask: np.ndarray, path: str | Path, size: tuple[int, int] | None = None, *, force: bool = False) -> Path:
+    """Write a subject mask as an 8-bit PNG (white = person), at ``size`` (width, height)
+    if given (nearest neighbour, e.g. back to the file's size)."""
+    import cv2
+
+    from .io import atomic_output
+
+    img = mask.astype(np.uint8) * 255
+    if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
+        img = cv2.resize(img, tuple(int(v) for v in size), interpolation=cv2.INTER_NEAREST)
+    with atomic_output(path, force=force, suffixes=(".png",)) as tmp:
+        if not cv2.imwrite(str(tmp), img):
+            raise InputError(f"mask {path}: OpenCV could not write it")
+    return Path(path)
+
+
 def _resize_mask(m: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     import cv2
 
@@ -198,6 +240,8 @@ def load_subject(image: str | Path, mask: str | Path | np.ndarray | None = None,
     :class:`InputError` for unreadable or oversized files, mismatched sizes, an empty
     mask and a subject whose mask box is under ``min_subject_px`` along its longer side."""
     image = Path(image)
+    if mask is None:
+        mask = sibling_mask(image)
     size = image_size(image)
     rgb, alpha = read_image(image, max_pixels=max_pixels, max_side=max_side)
     w, h = size if size is not None else (rgb.shape[1], rgb.shape[0])
@@ -212,9 +256,11 @@ def load_subject(image: str | Path, mask: str | Path | np.ndarray | None = None,
     elif mask is not None:
         m = _resize_mask(read_mask(mask, (h, w), max_pixels=max_pixels), shape)
         source = "file"
+        notes.append(f"image {image}: the mask is the file {mask}")
     elif alpha is not None and (alpha <= 0.5).mean() >= MIN_TRANSPARENT_FRACTION:
         m = alpha > 0.5
         source = "alpha"
+        notes.append(f"image {image}: the mask is its alpha channel (a matte)")
     else:
         if alpha is not None:
             notes.append(f"image {image}: its alpha channel is opaque in {100 * (alpha > 0.5).mean():.1f}% of pixels, "
@@ -227,7 +273,8 @@ def load_subject(image: str | Path, mask: str | Path | np.ndarray | None = None,
         seg = segment_person(rgb)
         m = seg.mask
         segmentation = {"seed": seg.seed, "backdrop_explained": seg.backdrop_explained, "threshold": seg.threshold}
-        notes.append(f"image {image}: no mask or alpha matte; the subject was segmented by {seg.describe()}")
+        notes.append(f"image {image}: no mask or alpha matte, so the person was found by automatic segmentation, "
+                     f"{seg.describe()}; {seg.confidence()}")
     where = {"file": f"mask {mask}", "array": "the mask array", "alpha": f"the alpha channel of {image}",
              "grabcut": f"GrabCut on {image}"}[source]
     if not m.any():

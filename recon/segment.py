@@ -50,6 +50,17 @@ class Segmentation:
     backdrop_explained: float  # fraction of the frame the smooth backdrop explains
     threshold: float  # colour distance above which a pixel seeded the foreground
 
+    def confidence(self) -> str:
+        """How far to trust the mask, in plain words, from what seeded it: a smooth backdrop
+        that explains most of the frame separates a person well; frame colours (a busy
+        background) often take in some of it; a centred box means nothing told the person
+        from the background."""
+        if self.seed == "smooth backdrop" and self.backdrop_explained >= 0.6:
+            return "likely reliable (a plain backdrop)"
+        if self.seed == "centred box":
+            return "unreliable: nothing told the person from the background; give a mask"
+        return "check it: the background is not plain, and parts of it may be taken for the person"
+
     def describe(self) -> str:
         if self.seed == "centred box":
             return "GrabCut seeded by a centred box (every pixel stood out from the background model)"

@@ -422,3 +422,37 @@ def test_without_a_camera_the_mesh_stands_upright(tmp_path):
     head_width = np.flatnonzero(mask[rows[0] + 5]).size  # a few pixels below the top of the mask: the head
     top = up.vertices[up.vertices[:, 1] > hi[1] - 0.05]
     assert np.ptp(top[:, 0]) < 2 * head_width * 1.7 / (rows[-1] + 1 - rows[0])  # the narrow end is up
+
+
+def test_pifu_sample_layout_and_saved_masks(tmp_path, capsys, person_image, write_image):
+    """name.png beside name_mask.png: paired, the mask never digitized as a person; the
+    mask used can be saved, and the note says where it came from."""
+    from recon.cli import main
+
+    img, mask = person_image(h=160, w=120)
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    write_image(photos / "alice.png", img)
+    write_image(photos / "alice_mask.png", mask.astype(np.uint8) * 255)
+    write_image(photos / "orphan_mask.png", mask.astype(np.uint8) * 255)
+    fast = ["--resolution", "32", "--no-colors"]
+    assert main(["digitize", str(photos), "-o", str(tmp_path / "out"), "--save-mask", str(tmp_path / "masks"),
+                 *fast]) == 0
+    err = capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["alice.ply"]
+    assert "skipped orphan_mask.png: named like a mask" in err and f"the mask is the file {photos / 'alice_mask.png'}" in err
+    saved = cv2.imread(str(tmp_path / "masks" / "alice.png"), cv2.IMREAD_UNCHANGED)
+    assert saved.shape == mask.shape and ((saved > 127) == mask).all()
+    assert f"the mask used is saved in {tmp_path / 'masks' / 'alice.png'}" in err
+    # one image: the sibling mask is found too; no mask at all: segmentation, said in plain words
+    assert main(["digitize", str(photos / "alice.png"), "-o", str(tmp_path / "a.ply"), *fast]) == 0
+    assert "the mask is the file" in capsys.readouterr().err
+    write_image(tmp_path / "bob.png", img)
+    assert main(["digitize", str(tmp_path / "bob.png"), "-o", str(tmp_path / "b.ply"), "--save-mask",
+                 str(tmp_path / "bob_used.png"), *fast]) == 0
+    err = capsys.readouterr().err
+    assert "found by automatic segmentation" in err and "likely reliable (a plain backdrop)" in err
+    assert (tmp_path / "bob_used.png").is_file()
+    assert main(["digitize", str(photos), "-o", str(tmp_path / "o2"), "--save-mask", str(tmp_path / "m.png"),
+                 *fast]) == 2
+    assert "--save-mask must be a folder too" in capsys.readouterr().err and not (tmp_path / "o2").exists()
