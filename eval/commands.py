@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Optional
 
 from recon.errors import InputError
+from recon.parallel import ExecutorConfig
 
 from .bench_compare import BenchCompareConfig
 from .bench_digitize import BenchDigitizeConfig
@@ -85,6 +86,7 @@ class SynthSingleImageCommand:
     output: Path = field(metadata={"help": "output folder (created if its parent exists; resumable)", "aliases": ("-o",)})
     config: SingleImageSetConfig = field(default_factory=SingleImageSetConfig, metadata={"group": "views"})
     limit: Optional[int] = field(default=None, metadata={"help": "render only the first N scans"})
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig, metadata={"group": "execution"})
 
     def main(self) -> int:
         from .datasets import write_single_image_set
@@ -96,7 +98,7 @@ class SynthSingleImageCommand:
             dirs = dirs[: self.limit]
         if not dirs:
             raise InputError(f"scans folder {self.scans}: expected scan folders inside, found none")
-        counts = write_single_image_set(dirs, self.output, self.config)
+        counts = write_single_image_set(dirs, self.output, self.config, executor=self.executor)
         print(
             f"{self.output}: {counts['scans']} scans x {counts['views_per_scan']} views; "
             f"{counts['views_written']} written, {counts['views_skipped']} already complete"
@@ -169,11 +171,12 @@ class SynthScansCommand(ScanSetConfig):
 
     output: Path = field(default=Path("out/scans"), metadata={"help": "output folder", "aliases": ("-o",)})
     force: bool = field(default=False, metadata={"help": "redo every scan, also in a folder made with other settings"})
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig, metadata={"group": "execution"})
 
     def main(self) -> int:
         from .synth import write_scan_set
 
-        counts = write_scan_set(self.output, self, force=self.force)
+        counts = write_scan_set(self.output, self, force=self.force, executor=self.executor)
         print(f"{self.output}: {counts['written']} scans written, {counts['skipped']} already complete")
         return 0
 
@@ -184,11 +187,12 @@ class SynthVideoCommand(VideoConfig):
 
     output: Path = field(default=Path("out/video"), metadata={"help": "output folder", "aliases": ("-o",)})
     force: bool = field(default=False, metadata={"help": "rewrite annots.npy of a finished video"})
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig, metadata={"group": "execution"})
 
     def main(self) -> int:
         from .video import write_video_set
 
-        counts = write_video_set(self.output, self, force=self.force)
+        counts = write_video_set(self.output, self, force=self.force, executor=self.executor)
         print(
             f"{self.output}: {counts['frames']} frames x {counts['views']} views "
             f"(train {counts['train_views']}, held out {counts['test_views']}); {counts['rendered']} frames rendered"
@@ -207,6 +211,8 @@ class BenchSynthCommand:
     workers: int = field(default=2, metadata={"help": "worker processes"})
     tiny: bool = field(default=False, metadata={"help": "coarse garments (not the default quality)"})
     seed: int = field(default=0, metadata={"help": "seed of scan 0"})
+    backends: tuple[str, ...] = field(
+        default=("local",), metadata={"help": "where to run, one after the other on the same work: local and/or ray"})
     force: bool = field(default=False, metadata={"help": "overwrite the output and scratch folder"})
 
     def main(self) -> int:

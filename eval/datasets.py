@@ -37,7 +37,7 @@ import numpy as np
 
 from recon.camera import OrthographicCamera
 from recon.errors import InputError, Interrupted
-from recon.parallel import run_jobs
+from recon.parallel import ExecutorConfig, run_jobs
 from recon.render import Lighting, Renderer, normal_to_image
 from recon.single_image_set import file_name
 
@@ -262,7 +262,8 @@ def _render_scan(scan_dir: str, out_dir: str, views: list, cfg: SingleImageSetCo
     return done
 
 
-def write_single_image_set(scan_dirs: Sequence[Path], out_dir: Path, cfg: SingleImageSetConfig, *, progress: bool = True) -> dict:
+def write_single_image_set(scan_dirs: Sequence[Path], out_dir: Path, cfg: SingleImageSetConfig, *, progress: bool = True,
+                           executor: ExecutorConfig | None = None) -> dict:
     """Render every scan folder (``scan.ply`` inside) into ``out_dir`` (see module doc).
 
     Resumable: finished views are skipped. Returns counts."""
@@ -285,11 +286,10 @@ def write_single_image_set(scan_dirs: Sequence[Path], out_dir: Path, cfg: Single
     jobs = [(str(d), str(out_dir / d.name), views, cfg, i) for i, d in enumerate(scan_dirs)]
     finished: list[int] = []
     try:
-        run_jobs(_render_scan, jobs, workers=cfg.workers,
+        run_jobs(_render_scan, jobs, workers=cfg.workers, executor=executor,
                  on_result=lambda n: (finished.append(n), bar.update(len(views))))
     except KeyboardInterrupt:
-        raise Interrupted(f"views of {len(finished)} of {len(jobs)} scans are complete in {out_dir} (finished views "
-                          "are kept); the same command resumes the rest") from None
+        raise Interrupted(f"the views finished so far are kept in {out_dir}; the same command renders the rest") from None
     finally:
         bar.close()
     written = sum(finished)

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Optional
 
 from recon.errors import InputError
-from recon.parallel import run_jobs
+from recon.parallel import ExecutorConfig, run_jobs
 
 __all__ = ["ScanSetConfig", "write_scan_set", "scan_folder_name"]
 
@@ -66,6 +66,9 @@ def _make_scan(seed: int, folder: str, tiny: bool, voxel_size: Optional[float]) 
 
 SET_RECORD = "synth.json"
 
+#: What one scan build needs (a worker measured ~0.9 GB): Ray schedules by it.
+SCAN_MEMORY_GB = 1.0
+
 
 def _check_same_set(out_dir: Path, cfg: ScanSetConfig) -> None:
     """Refuse to resume a folder whose scans were made with other settings: those in its
@@ -92,7 +95,8 @@ def _check_same_set(out_dir: Path, cfg: ScanSetConfig) -> None:
                          "settings to resume (pass --force to redo every scan, or write to another folder)")
 
 
-def write_scan_set(out_dir: Path, cfg: ScanSetConfig, *, progress: bool = True, force: bool = False) -> dict:
+def write_scan_set(out_dir: Path, cfg: ScanSetConfig, *, progress: bool = True, force: bool = False,
+                   executor: ExecutorConfig | None = None) -> dict:
     """Generate ``cfg.count`` scans into ``out_dir`` (created if its parent exists).
     Every setting is checked before the folder is created; finished scans are kept unless
     ``force``, and a folder made with other settings is refused (module doc)."""
@@ -115,9 +119,11 @@ def write_scan_set(out_dir: Path, cfg: ScanSetConfig, *, progress: bool = True, 
     bar = tqdm(total=cfg.count, initial=cfg.count - len(jobs), desc="scans", unit="scan", disable=not progress)
     seconds: list = []
     try:
-        run_jobs(_make_scan, jobs, workers=cfg.workers, on_result=lambda r: (seconds.append(r["seconds"]), bar.update(1)))
+        run_jobs(_make_scan, jobs, workers=cfg.workers, executor=executor, memory_gb=SCAN_MEMORY_GB,
+                 on_result=lambda r: (seconds.append(r["seconds"]), bar.update(1)))
     except KeyboardInterrupt:
-        done = cfg.count - len(jobs) + len(seconds)
+        # counted on disk: a job may finish writing after the signal, before its result arrives
+        done = sum((out_dir / scan_folder_name(i) / "meta.json").is_file() for i in range(cfg.count))
         raise Interrupted(f"{done} of {cfg.count} scans are complete in {out_dir}; the same command resumes the "
                           "rest") from None
     finally:

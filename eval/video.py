@@ -34,7 +34,7 @@ import numpy as np
 
 from recon.camera import PinholeCamera, ring_rig
 from recon.errors import InputError, Interrupted
-from recon.parallel import run_jobs
+from recon.parallel import ExecutorConfig, run_jobs
 
 __all__ = ["VideoConfig", "write_video_set", "camera_folder"]
 
@@ -147,7 +147,8 @@ def _render_frame(out_dir: str, cfg: VideoConfig, frame: int) -> int:
     return frame
 
 
-def write_video_set(out_dir: Path, cfg: VideoConfig, *, progress: bool = True, force: bool = False) -> dict:
+def write_video_set(out_dir: Path, cfg: VideoConfig, *, progress: bool = True, force: bool = False,
+                    executor: ExecutorConfig | None = None) -> dict:
     """Write the clip into ``out_dir`` (created if its parent exists); resumable."""
     from recon.camera_io import write_zju_annots
     from recon.io import prepare_output_folder, write_json
@@ -166,10 +167,12 @@ def write_video_set(out_dir: Path, cfg: VideoConfig, *, progress: bool = True, f
     bar = tqdm(total=cfg.frames, initial=cfg.frames - len(todo), desc="video frames", unit="frame", disable=not progress)
     finished: list[int] = []
     try:
-        run_jobs(_render_frame, [(str(out_dir), cfg, f) for f in todo], workers=cfg.workers,
+        run_jobs(_render_frame, [(str(out_dir), cfg, f) for f in todo], workers=cfg.workers, executor=executor,
+                 memory_gb=1.0,
                  on_result=lambda f: (finished.append(f), bar.update(1)))
     except KeyboardInterrupt:
-        raise Interrupted(f"{cfg.frames - len(todo) + len(finished)} of {cfg.frames} frames are complete in "
+        done = sum((out_dir / "params" / f"{f}.npy").is_file() for f in range(cfg.frames))  # counted on disk
+        raise Interrupted(f"{done} of {cfg.frames} frames are complete in "
                           f"{out_dir}; the same command resumes the rest") from None
     finally:
         bar.close()

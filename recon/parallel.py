@@ -13,6 +13,15 @@ of their locks is held deadlocks. Spawned workers import what they need afresh
   the whole process group), so they print no tracebacks.
 * **No orphans.** A worker whose parent is gone (SIGKILL, a crash) exits within
   about a second instead of finishing its queue.
+
+Two backends run the jobs (:class:`ExecutorConfig`, ``--backend``): ``local``, the
+spawn pool above (the default), and ``ray``, tasks on a Ray cluster (``--address``;
+without one, a Ray instance on this machine). Ray is an optional extra (``pip install
+recon[ray]``). On Ray each job declares one CPU and, where the caller knows it, its
+memory; a job that fails is retried ``--retries`` times before its error is raised,
+and Ctrl-C cancels pending and running tasks. Jobs write their outputs themselves,
+atomically, so the output folder may be on storage the cluster's nodes share, and
+resuming works the same on either backend.
 """
 
 from __future__ import annotations
@@ -22,9 +31,34 @@ import os
 import signal
 import threading
 import time
-from typing import Any, Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Literal, Optional, Sequence
 
-__all__ = ["worker_context", "run_jobs", "PARENT_POLL_SECONDS"]
+from .errors import InputError
+
+__all__ = ["worker_context", "run_jobs", "ExecutorConfig", "PARENT_POLL_SECONDS"]
+
+
+@dataclass
+class ExecutorConfig:
+    """Where batch work runs."""
+
+    backend: Literal["local", "ray"] = field(
+        default="local", metadata={"help": "local: worker processes on this machine; ray: tasks on a Ray cluster "
+                                           "(pip install recon[ray])"})
+    address: Optional[str] = field(
+        default=None, metadata={"help": "ray: the cluster to join, e.g. 10.0.0.1:6379 or auto (default: start a Ray "
+                                        "instance on this machine with --workers CPUs)"})
+    retries: int = field(default=1, metadata={"help": "ray: times a failed item is retried before the run stops"})
+
+    def validate(self) -> None:
+        if self.backend not in ("local", "ray"):
+            raise InputError(f"backend: expected 'local' or 'ray', got {self.backend!r}")
+        if self.address is not None and self.backend != "ray":
+            raise InputError(f"address: only --backend ray joins a cluster, got --address {self.address} with "
+                             f"--backend {self.backend}")
+        if not isinstance(self.retries, int) or self.retries < 0:
+            raise InputError(f"retries: expected an integer >= 0, got {self.retries!r}")
 
 #: How often a worker checks that its parent is alive.
 PARENT_POLL_SECONDS = 0.5
@@ -53,12 +87,14 @@ def _call(item: tuple[Callable, tuple]) -> Any:
 
 
 def run_jobs(fn: Callable, jobs: Sequence[tuple], *, workers: int,
-             on_result: Callable[[Any], None] | None = None) -> list:
-    """``fn(*job)`` for every job, in this process when ``workers == 1`` or there is one
-    job, else in up to ``workers`` spawned processes (``fn`` must be a module-level
-    function). ``on_result`` sees each result as it arrives (completion order); the
-    results are returned in that order. A job's exception stops the pool and is raised
-    here; so is ``KeyboardInterrupt`` (see the module doc)."""
+             on_result: Callable[[Any], None] | None = None, executor: ExecutorConfig | None = None,
+             memory_gb: float | None = None) -> list:
+    """``fn(*job)`` for every job (``fn`` a module-level function). ``executor`` picks the
+    backend (default: local). Locally: in this process when ``workers == 1`` or there is
+    one job, else in up to ``workers`` spawned processes. On Ray: one task per job, each
+    asking for one CPU and ``memory_gb``. ``on_result`` sees each result as it arrives
+    (completion order); the results are returned in that order. A job's exception stops
+    the run and is raised here; so is ``KeyboardInterrupt`` (see the module doc)."""
     results: list = []
 
     def done(result: Any) -> None:
@@ -66,6 +102,11 @@ def run_jobs(fn: Callable, jobs: Sequence[tuple], *, workers: int,
         if on_result is not None:
             on_result(result)
 
+    executor = executor or ExecutorConfig()
+    executor.validate()
+    if executor.backend == "ray":
+        _run_on_ray(fn, jobs, workers, done, executor, memory_gb)
+        return results
     if workers == 1 or len(jobs) <= 1:
         for job in jobs:
             done(fn(*job))
@@ -90,3 +131,37 @@ def run_jobs(fn: Callable, jobs: Sequence[tuple], *, workers: int,
     finally:
         pool.join()
     return results
+
+
+def _run_on_ray(fn: Callable, jobs: Sequence[tuple], workers: int, done: Callable[[Any], None],
+                cfg: ExecutorConfig, memory_gb: float | None) -> None:
+    from .errors import require
+
+    ray = require("ray", "--backend ray (the optional extra: pip install recon[ray])")
+    if not jobs:
+        return
+    started = not ray.is_initialized()
+    if started:
+        try:
+            ray.init(address=cfg.address, num_cpus=None if cfg.address else workers, include_dashboard=False,
+                     logging_level="ERROR", log_to_driver=True, configure_logging=True)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise InputError(f"--address {cfg.address}: could not join a Ray cluster there ({exc}); expected the "
+                             "address `ray start --head` prints, or no --address for a local instance") from None
+    options: dict[str, Any] = {"num_cpus": 1, "max_retries": cfg.retries, "retry_exceptions": True}
+    if memory_gb:
+        options["memory"] = int(memory_gb * 2**30)
+    task = ray.remote(**options)(fn)
+    pending = [task.remote(*job) for job in jobs]
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for ref in ready:
+                done(ray.get(ref))  # a task's exception is raised here as its own type (RayTaskError subclasses it)
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)  # running tasks are killed, queued ones never start
+        raise
+    finally:
+        if started:
+            ray.shutdown()

@@ -2,6 +2,7 @@
 (Ctrl-C stops the pool; workers of a killed parent exit), on a slow job that leaves a
 file when it starts and when it ends."""
 
+import json
 import os
 import signal
 import subprocess
@@ -114,3 +115,92 @@ def test_workers_of_a_killed_parent_exit(jobs_dir):
     time.sleep(1.5)
     assert len(list(jobs_dir.glob("start_*"))) == started < 8  # they did not work through the queue
     assert not list(jobs_dir.glob("done_*"))  # nor finished the job they held: they noticed the parent was gone
+
+
+FLAKY = textwrap.dedent('''
+    from pathlib import Path
+
+    def flaky(folder, i):
+        """Fails on its first attempt (a marker file remembers it), then succeeds."""
+        marker = Path(folder, f"attempt_{i}")
+        if not marker.exists():
+            marker.write_text("1")
+            raise RuntimeError(f"item {i}: first attempt fails")
+        return i
+''')
+
+
+def _untimed(record):
+    """A meta.json record without its timings (the only thing two runs may differ in)."""
+    if isinstance(record, dict):
+        return {k: _untimed(v) for k, v in record.items() if k not in ("seconds", "timings")}
+    if isinstance(record, list):
+        return [_untimed(v) for v in record]
+    return record
+
+
+def test_ray_backend_same_files_retries_and_errors(tmp_path):
+    """On a local Ray instance: the same scans, byte for byte, as the local pool; a failed
+    item is retried (--retries) and, past its retries, its error reaches the caller."""
+    ray = pytest.importorskip("ray")
+    import importlib
+
+    from eval.synth import ScanSetConfig, write_scan_set
+    from recon.parallel import ExecutorConfig
+
+    (tmp_path / "flakyjobs.py").write_text(FLAKY)
+    sys.path.insert(0, str(tmp_path))
+    try:
+        flaky_module = importlib.import_module("flakyjobs")
+        ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+        import ray.cloudpickle
+
+        ray.cloudpickle.register_pickle_by_value(flaky_module)  # the test's module is not on the workers' path
+        cfg = ScanSetConfig(count=2, seed=5, workers=2, tiny=True)
+        write_scan_set(tmp_path / "local", cfg, progress=False)
+        write_scan_set(tmp_path / "ray", cfg, progress=False, executor=ExecutorConfig(backend="ray"))
+        for i in range(2):
+            a, b = (tmp_path / backend / f"scan_0000{i}" for backend in ("local", "ray"))
+            assert (a / "scan.ply").read_bytes() == (b / "scan.ply").read_bytes(), f"scan {i} differs"
+            assert _untimed(json.loads((a / "meta.json").read_text())) == _untimed(
+                json.loads((b / "meta.json").read_text()))  # the same record but for how long each stage took
+        jobs = [(str(tmp_path), i) for i in range(3)]
+        got = run_jobs(flaky_module.flaky, jobs, workers=2, executor=ExecutorConfig(backend="ray", retries=1))
+        assert sorted(got) == [0, 1, 2]  # each failed once, was retried, and passed
+        for marker in tmp_path.glob("attempt_*"):
+            marker.unlink()
+        with pytest.raises(RuntimeError, match="first attempt fails"):
+            run_jobs(flaky_module.flaky, jobs, workers=2, executor=ExecutorConfig(backend="ray", retries=0))
+    finally:
+        ray.shutdown()
+        sys.path.remove(str(tmp_path))
+        sys.modules.pop("flakyjobs", None)
+
+
+def test_executor_settings_are_checked():
+    from recon.errors import InputError
+    from recon.parallel import ExecutorConfig
+
+    with pytest.raises(InputError, match="only --backend ray joins a cluster"):
+        run_jobs(print, [(1,)], workers=1, executor=ExecutorConfig(address="10.0.0.1:6379"))
+    with pytest.raises(InputError, match="retries: expected an integer >= 0"):
+        ExecutorConfig(backend="ray", retries=-1).validate()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="process groups")
+def test_ctrl_c_on_ray_leaves_only_complete_items(tmp_path):
+    pytest.importorskip("ray")
+    out = tmp_path / "scans"
+    proc = subprocess.Popen([sys.executable, "-m", "recon.cli", "synth", "scans", "--count", "6", "--tiny", "--workers",
+                             "2", "--backend", "ray", "-o", str(out)], start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert _wait_for(lambda: any(out.glob("scan_*")), limit_s=120)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "scans are complete" in err
+    complete = [d for d in out.glob("scan_*") if (d / "meta.json").is_file()]
+    assert len(complete) < 6 and f"{len(complete)} of 6 scans are complete" in err
+    from recon.io import read_mesh
+
+    for d in complete:  # what counts as complete is whole: meta.json is written last
+        assert len(read_mesh(d / "scan.ply").faces) > 0
