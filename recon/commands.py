@@ -175,9 +175,9 @@ class DigitizeCommand:
             return [(self.image, self.mask, self.camera, check_output_path(self.output, force=self.force))]
         files = sorted(p for p in self.image.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
         images = [p for p in files if not is_mask_name(p)]  # PIFu's NAME_mask.png are masks, never people
-        stems = {p.stem for p in images}
+        image_stems = {p.stem for p in images}
         for p in files:
-            if is_mask_name(p) and p.stem.removesuffix(MASK_SUFFIX) not in stems:
+            if is_mask_name(p) and p.stem.removesuffix(MASK_SUFFIX) not in image_stems:
                 print(f"note: skipped {p.name}: named like a mask (NAME{MASK_SUFFIX}) with no NAME image beside it",
                       file=sys.stderr)
         if not images:

@@ -111,7 +111,7 @@ def _imread(path: Path, what: str, *, max_pixels: int | None = MAX_IMAGE_PIXELS,
         for factor, flag in ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4),
                              (2, cv2.IMREAD_REDUCED_COLOR_2)):
             if reduce >= factor:
-                flags = flag
+                flags = flag | cv2.IMREAD_IGNORE_ORIENTATION  # as IMREAD_UNCHANGED: the file's own pixel layout
                 break
     data = np.fromfile(str(path), dtype=np.uint8)
     try:
