@@ -113,6 +113,15 @@ def heldout_images(root: Path, resolution: int, scans: int, views_per_scan: int)
              "camera": v.camera} for v in views]
 
 
+def photo_depth(item: dict) -> float | None:
+    """The subject's camera depth recorded for a photo-like view (``view.json``), else None."""
+    import json
+
+    view = Path(item["image"]).parent / "view.json"
+    photo = json.loads(view.read_text()).get("photo") if view.is_file() else None
+    return float(photo["subject_depth_m"]) if photo else None
+
+
 def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     import numpy as np
 
@@ -140,6 +149,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
 
     for k, it in enumerate(tqdm(items, desc="digitizing", unit="image")):
         cam = load_camera(it["camera"])
+        depth = photo_depth(it)  # a perspective (photo-like) view: the subject's depth, for weak perspective
         plain = cmd.mask_source == "gt" and cmd.mask_offset_px == 0
         t_mask = time.perf_counter()  # GrabCut's seconds are not in the digitize record's: the mask is passed in
         mask, mask_iou = (it["mask"], 1.0) if plain else bench_mask(it, cmd.mask_source, cmd.mask_offset_px)
@@ -148,7 +158,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         for dense in modes:
             result = rec.digitize(it["image"], mask, cam,
                                   extract=ExtractConfig(resolution=cmd.resolution, dense=dense), colors=False,
-                                  **cmd.surface.as_kwargs())
+                                  subject_depth_m=depth, **cmd.surface.as_kwargs())
             mesh, record = result.mesh, result.record
             if it["scan"] not in gts:
                 gts[it["scan"]] = read_mesh(it["gt"])

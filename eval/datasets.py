@@ -14,7 +14,12 @@ Single-image set layout (one folder per scan; one folder per view)::
         camera_<R>.json        the orthographic camera (recon.camera JSON form)
         view.json              yaw, pitch, lighting, background; written last
 
-for every resolution ``R`` (512 and 1024 by default). The turntable cameras look at the
+for every resolution ``R`` (512 and 1024 by default). With ``photo`` (``--photo``), the
+views are photo-like, for held-out evaluation: a pinhole camera 2-4 m away, the subject
+off-centre and sometimes cut at the frame's edge, a cluttered background, exposure,
+white balance, sensor noise and JPEG compression (:func:`photo_camera`,
+:func:`cluttered_background`, :func:`photo_finish`); ``view.json`` records what was
+drawn, with the subject's camera depth for weak-perspective digitization. The turntable cameras look at the
 subject's centre (:func:`subject_centre`): horizontally the median of its surface,
 vertically the middle of its box; an orthographic view has no absolute depth, so that
 point is the depth convention a single-image method learns and is evaluated in
@@ -35,7 +40,7 @@ from typing import Sequence
 
 import numpy as np
 
-from recon.camera import OrthographicCamera
+from recon.camera import OrthographicCamera, PinholeCamera, look_at
 from recon.errors import InputError, Interrupted
 from recon.parallel import ExecutorConfig, run_jobs
 from recon.render import Lighting, Renderer, normal_to_image
@@ -69,6 +74,11 @@ class SingleImageSetConfig:
     )
     seed: int = field(default=0, metadata={"help": "seed of lighting and backgrounds"})
     workers: int = field(default=2, metadata={"help": "worker processes"})
+    photo: bool = field(
+        default=False,
+        metadata={"help": "photo-like views (held-out evaluation): a perspective camera 2-4 m away, the subject "
+                          "off-centre and in a quarter of the views cut at the frame's edge, cluttered backgrounds, "
+                          "exposure and white balance, sensor noise and JPEG compression"})
 
     def validate(self) -> None:
         if not 0 < self.yaw_step_deg <= 360:
@@ -173,6 +183,90 @@ def _background(rng: np.random.Generator, res: int, textured: bool) -> np.ndarra
     return (base * (1 - w[..., None]) + other * w[..., None]).astype(np.float32)
 
 
+#: Photo-like views: camera distance (m), subject height as a share of the image, the
+#: share of views whose subject is cut at the frame's bottom or top edge, and how much.
+PHOTO_DISTANCE_M = (2.0, 4.0)
+PHOTO_SUBJECT_HEIGHT = (0.55, 0.9)
+PHOTO_CUT_FRACTION = 0.25
+PHOTO_CUT = (0.05, 0.15)
+
+
+def photo_camera(rng: np.random.Generator, mesh, center: np.ndarray, yaw: float, pitch: float,
+                 res: int) -> tuple[PinholeCamera, dict]:
+    """A perspective camera as a person holding a phone would place it: 2-4 m from the
+    subject's centre at ``yaw``/``pitch`` (0: from +Z), a focal length that makes the
+    subject 55-90 % of the image tall, the subject off-centre by up to a fifth of the
+    frame and, in a quarter of the views, cut by 5-15 % of its height at the bottom or
+    top edge. Returns the camera and what was drawn."""
+    lo, hi = mesh.bounds
+    height = float(hi[1] - lo[1])
+    d = rng.uniform(*PHOTO_DISTANCE_M)
+    share = rng.uniform(*PHOTO_SUBJECT_HEIGHT)
+    f = share * res * d / height
+    a, b = np.radians(yaw), np.radians(pitch)
+    direction = np.array([np.cos(b) * np.sin(a), np.sin(b), np.cos(b) * np.cos(a)])
+    half_view = height / (2 * share)  # the frame's half height (m) at the subject's distance
+    right = np.array([np.cos(a), 0.0, -np.sin(a)])
+    shift = rng.uniform(-0.2, 0.2, 2) * half_view  # off-centre: the camera looks beside the subject
+    cut = 0.0
+    if rng.random() < PHOTO_CUT_FRACTION:
+        cut = float(rng.uniform(*PHOTO_CUT)) * (1 if rng.random() < 0.5 else -1)  # > 0: feet cut, < 0: head
+        shift[1] = np.sign(cut) * (half_view - height / 2 + abs(cut) * height)
+    target = np.asarray(center, np.float64) + shift[0] * right + np.array([0.0, shift[1], 0.0])
+    eye = target + d * direction
+    R, t = look_at(eye, target)
+    K = np.array([[f, 0, res / 2], [0, f, res / 2], [0, 0, 1]])
+    cam = PinholeCamera(K, R, t, res, res)
+    depth = float((cam.world_to_camera(np.asarray(center, np.float64)[None]))[0, 2])
+    return cam, {"distance_m": d, "focal_px": f, "subject_height_share": share, "cut_fraction": cut,
+                 "subject_depth_m": depth}
+
+
+def cluttered_background(rng: np.random.Generator, res: int) -> np.ndarray:
+    """(res, res, 3) float32: a wall-to-floor gradient with 20-60 random rectangles and
+    ellipses, some striped or checked, softly blurred (a background out of focus)."""
+    import cv2
+
+    yy = np.linspace(0, 1, res, dtype=np.float32)[:, None, None]
+    top, bottom = rng.uniform(0.1, 0.9, 3), rng.uniform(0.1, 0.9, 3)
+    img = np.broadcast_to(top * (1 - yy) + bottom * yy, (res, res, 3)).astype(np.float32).copy()
+    for _ in range(int(rng.integers(20, 61))):
+        colour = rng.uniform(0.0, 1.0, 3)
+        x0, y0 = rng.integers(0, res, 2)
+        w, h = rng.integers(res // 30 + 1, res // 3 + 2, 2)
+        shape = np.zeros((res, res), np.uint8)
+        if rng.random() < 0.5:
+            cv2.rectangle(shape, (int(x0), int(y0)), (int(x0 + w), int(y0 + h)), 1, -1)
+        else:
+            cv2.ellipse(shape, (int(x0), int(y0)), (int(w) // 2, int(h) // 2), float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        region = shape.astype(bool)
+        if rng.random() < 0.3:  # a patterned object
+            other = rng.uniform(0.0, 1.0, 3)
+            f = rng.uniform(4, 40) / res
+            yy2, xx2 = np.nonzero(region)
+            pattern = (np.sin(2 * np.pi * f * (xx2 + yy2 * rng.uniform(-1, 1))) > 0)[:, None]
+            img[region] = np.where(pattern, colour, other)
+        else:
+            img[region] = colour
+    sigma = rng.uniform(0.5, 2.5) * res / 512
+    return cv2.GaussianBlur(img, (0, 0), sigma)
+
+
+def photo_finish(rgb: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
+    """What a camera does to a picture: exposure and white balance, sensor noise, JPEG.
+    ``rgb`` (H, W, 3) float in [0, 1] → uint8 (H, W, 3), and what was drawn."""
+    import cv2
+
+    gain = rng.uniform(0.75, 1.25) * rng.uniform(0.88, 1.12, 3)
+    noise = rng.uniform(0.003, 0.02)
+    quality = int(rng.integers(70, 96))
+    img = np.clip(rgb * gain + rng.normal(0, noise, rgb.shape), 0, 1)
+    img8 = (img * 255 + 0.5).astype(np.uint8)
+    ok, data = cv2.imencode(".jpg", img8[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+    out = cv2.imdecode(data, cv2.IMREAD_COLOR)[..., ::-1].copy()
+    return out, {"gain": gain.tolist(), "noise_sigma": noise, "jpeg_quality": quality}
+
+
 def render_views(mesh, views: Sequence[tuple[int, float, float]], cfg: SingleImageSetConfig, rng_seed: Sequence[int]):
     """Yield ``(yaw, pitch, files)`` for each ``(index, yaw, pitch)`` view, ``files``
     mapping file names to arrays or JSON-able dicts. Deterministic in ``rng_seed`` and
@@ -185,14 +279,27 @@ def render_views(mesh, views: Sequence[tuple[int, float, float]], cfg: SingleIma
         light = Lighting.random(rng, use_sh=bool(rng.random() < 0.5))
         textured = bool(rng.random() < cfg.textured_background_fraction)
         bg_seed = int(rng.integers(2**31))
+        photo_seed = int(rng.integers(2**31))  # drawn in every mode, so the clean views stay as they were
         files: dict[str, object] = {}
+        photo: dict = {}
         for res in cfg.resolutions:
-            cam = OrthographicCamera.turntable(center, size, yaw, res, pitch_deg=pitch)
-            bg = _background(np.random.default_rng(bg_seed), res, textured)
+            if cfg.photo:
+                prng = np.random.default_rng(photo_seed)  # the same picture at every resolution
+                cam, photo = photo_camera(prng, mesh, center, yaw, pitch, res)
+                bg = cluttered_background(prng, res)
+            else:
+                cam = OrthographicCamera.turntable(center, size, yaw, res, pitch_deg=pitch)
+                bg = _background(np.random.default_rng(bg_seed), res, textured)
             out = renderer.render(cam, ("mask", "depth", "normal", "rgb"), lighting=light, background=bg)
             coverage = subject_coverage(cam, mesh.vertices)
-            back_n, back_mask = back_normal_map(renderer, cam, center, size, yaw, pitch)
-            files[file_name("rgb", res)] = (np.clip(out["rgb"], 0, 1) * 255 + 0.5).astype(np.uint8)
+            if cfg.photo:
+                back_n, back_mask = renderer.back_normals(cam)
+                rgb8, finish = photo_finish(np.clip(out["rgb"], 0, 1), prng)
+                photo = {**photo, **finish}
+            else:
+                back_n, back_mask = back_normal_map(renderer, cam, center, size, yaw, pitch)
+                rgb8 = (np.clip(out["rgb"], 0, 1) * 255 + 0.5).astype(np.uint8)
+            files[file_name("rgb", res)] = rgb8
             files[file_name("mask", res)] = out["mask"].astype(np.uint8) * 255
             files[file_name("normal_front", res)] = (normal_to_image(out["normal"], out["mask"], 0.0) * 255 + 0.5).astype(np.uint8)
             files[file_name("normal_back", res)] = (normal_to_image(back_n, back_mask, 0.0) * 255 + 0.5).astype(np.uint8)
@@ -208,7 +315,9 @@ def render_views(mesh, views: Sequence[tuple[int, float, float]], cfg: SingleIma
                 "colors": light.colors.tolist(),
                 "sh": None if light.sh is None else light.sh.tolist(),
             },
-            "background": "textured" if textured else "plain",
+            "background": "cluttered" if cfg.photo else "textured" if textured else "plain",
+            "camera_model": "pinhole" if cfg.photo else "orthographic",
+            "photo": photo or None,
             "depth_units_m": 1e-4,
             "normal_encoding": "camera frame (x right, y down, z forward), (n + 1) / 2 * 255, 0 = background",
             "subject_in_view": coverage,

@@ -251,11 +251,16 @@ def prepare_image(loaded: LoadedImage, cfg: PifuConfig, camera=None, *, subject_
             raise InputError(f"camera: made for a {camera.width}x{camera.height} image, but the image is {ow}x{oh}")
         if (w, h) != (ow, oh):  # the image was downscaled on loading: the camera follows
             camera = _scaled_camera(camera, w / ow)
-        if cfg.projection == "orthographic" and not isinstance(camera, OrthographicCamera):
-            raise InputError(
-                f"camera: the model expects an orthographic camera (config projection={cfg.projection!r}), "
-                f"got {type(camera).__name__}; weak perspective needs a model trained for it"
-            )
+        if not isinstance(camera, OrthographicCamera):
+            # A perspective photo is taken as weak perspective: one scale, f / depth, for the
+            # whole subject at its depth (pifu.frame). PIFu-style models assume a near-
+            # orthographic view; at 2-4 m the depth extent of a body (~0.3 m) makes the
+            # true scale vary by ~10 % front to back, which the mesh then carries.
+            if getattr(camera, "distorted", False):
+                raise InputError("camera: a distorted pinhole camera (D != 0); undistort the image first")
+            if subject_depth_m is None:
+                raise InputError("camera: a perspective (pinhole) camera needs the subject's depth: pass "
+                                 "--subject-depth-m (its distance along the camera's axis, m)")
         full = ViewFrame.from_camera(camera, z_center=subject_depth_m)
     x0, y0, side = subject_box(loaded.mask, cfg.margin)
     S = cfg.image_size

@@ -222,6 +222,28 @@ class Renderer:
             out["rgb"] = rgb.reshape(H, W, 3)
         return out
 
+    def back_normals(self, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """Normals (H, W, 3) of the *farthest* surface along each of ``camera``'s pixel
+        rays, in the camera's frame, and its mask (H, W): PIFuHD's back normal map, for any
+        camera (each ray is cast backwards from beyond the mesh)."""
+        H, W = camera.height, camera.width
+        rays = _pixel_rays(camera).copy()
+        far = float(np.linalg.norm(self.vertices - rays[:1, :3], axis=1).max() + np.linalg.norm(
+            self.vertices.max(0) - self.vertices.min(0)) + 1.0)
+        rays[:, :3] += far * rays[:, 3:]
+        rays[:, 3:] *= -1
+        hit = self.scene.cast_rays(self._o3d.core.Tensor.from_numpy(rays))
+        mask = np.isfinite(hit["t_hit"].numpy())
+        fg = np.flatnonzero(mask)
+        tri = self.faces[hit["primitive_ids"].numpy()[fg].astype(np.int64)]
+        uv = hit["primitive_uvs"].numpy()[fg]
+        n = ((1.0 - uv[:, 0] - uv[:, 1])[:, None] * self.vertex_normals[tri[:, 0]]
+             + uv[:, :1] * self.vertex_normals[tri[:, 1]] + uv[:, 1:] * self.vertex_normals[tri[:, 2]])
+        n /= np.clip(np.linalg.norm(n, axis=1, keepdims=True), 1e-12, None)
+        normal = np.zeros((H * W, 3), np.float32)
+        normal[fg] = n @ camera.R.T.astype(np.float32)
+        return normal.reshape(H, W, 3), mask.reshape(H, W)
+
 
 def render(mesh: trimesh.Trimesh, camera: Camera, passes: Sequence[str] = ("mask", "depth", "normal"), **kw):
     """One-shot :meth:`Renderer.render`."""

@@ -129,3 +129,54 @@ def test_view_that_crops_the_subject_is_flagged(tmp_path, scan_dirs):
         write_single_image_set(scan_dirs[:1], tmp_path / "set", cfg, progress=False)
     view = json.loads((tmp_path / "set" / "scan_000" / "views" / view_name(0.0, 0.0) / "view.json").read_text())
     assert view["subject_in_view"] < 1 and view["flags"]
+
+
+def test_photo_like_views(tmp_path, scan_dirs):
+    """Photo mode: perspective cameras 2-4 m away whose depth maps unproject onto the scan,
+    the subject's depth recorded for weak-perspective digitization, some subjects cut at
+    the frame's edge, a cluttered background and a JPEG-like finish; deterministic."""
+    from recon.camera import PinholeCamera
+
+    cfg = SingleImageSetConfig(yaw_step_deg=45, resolutions=(64,), workers=1, seed=3, photo=True)
+    out = tmp_path / "photo"
+    with pytest.warns(UserWarning):  # cut subjects are flagged
+        write_single_image_set(scan_dirs[:1], out, cfg, progress=False)
+    views = sorted((out / "scan_000" / "views").iterdir())
+    records = [json.loads((v / "view.json").read_text()) for v in views]
+    assert all(r["camera_model"] == "pinhole" and 2 <= r["photo"]["distance_m"] <= 4 for r in records)
+    assert any(r["photo"]["cut_fraction"] != 0 and r["subject_in_view"] < 1 for r in records)
+    mesh = trimesh.load(scan_dirs[0] / "scan.ply", process=False)
+    view, record = views[0], records[0]
+    cam = camera_from_dict(json.loads((view / "camera_64.json").read_text()))
+    assert isinstance(cam, PinholeCamera)
+    z = cam.world_to_camera(np.array(record["look_at_m"])[None])[0, 2]
+    assert record["photo"]["subject_depth_m"] == pytest.approx(z)
+    mask = _read(view / "mask_64.png") > 0
+    depth = _read(view / "depth_64.png").astype(np.float64) * 1e-4
+    X = cam.unproject(cam.pixel_centers()[mask.ravel()], depth[mask])
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    assert scene.compute_distance(o3d.core.Tensor(X.astype(np.float32))).numpy().max() < 5e-4
+    back = _read(view / "normal_back_64.png").astype(np.float64) / 255 * 2 - 1
+    back_mask = _read(view / "normal_back_64.png").sum(-1) > 0
+    assert (back_mask != mask).sum() <= 0.03 * mask.sum() and (back[back_mask][:, 2] > -0.3).all()
+    rgb = _read(view / "rgb_64.png").astype(np.float64)
+    assert rgb[~mask].std() > 10  # cluttered, not a plain backdrop
+    again = tmp_path / "again"
+    with pytest.warns(UserWarning):
+        write_single_image_set(scan_dirs[:1], again, cfg, progress=False)
+    assert (_read(again / "scan_000" / "views" / view.name / "rgb_64.png") == _read(view / "rgb_64.png")).all()
+
+
+def test_far_surface_normals_match_the_back_camera():
+    from eval.datasets import back_normal_map
+    from recon.camera import OrthographicCamera
+    from recon.render import Renderer
+
+    r = Renderer(trimesh.creation.capsule(height=1.0, radius=0.3))
+    cam = OrthographicCamera.turntable((0, 0, 0), 2.0, 30, 64, pitch_deg=10)
+    a, am = back_normal_map(r, cam, (0, 0, 0), 2.0, 30, 10)
+    b, bm = r.back_normals(cam)
+    assert (am != bm).sum() <= 2 and np.abs(a[am & bm] - b[am & bm]).max() < 1e-4

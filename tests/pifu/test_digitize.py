@@ -456,3 +456,35 @@ def test_pifu_sample_layout_and_saved_masks(tmp_path, capsys, person_image, writ
     assert main(["digitize", str(photos), "-o", str(tmp_path / "o2"), "--save-mask", str(tmp_path / "m.png"),
                  *fast]) == 2
     assert "--save-mask must be a folder too" in capsys.readouterr().err and not (tmp_path / "o2").exists()
+
+
+def test_perspective_photo_is_digitized_as_weak_perspective(tmp_path):
+    """A photo-like (pinhole) view with the subject's depth: the mesh lands on the GT in
+    the camera's world frame; without the depth, a message says what is needed."""
+    import json
+
+    import trimesh
+
+    from eval.datasets import SingleImageSetConfig, write_single_image_set
+    from pifu import load
+    from recon.camera import load_camera
+    from recon.errors import InputError
+    from recon.extract import ExtractConfig
+
+    scan = tmp_path / "scans" / "s"
+    scan.mkdir(parents=True)
+    (scan / "scan.ply").write_bytes((EXAMPLE / "scan.ply").read_bytes())
+    (scan / "meta.json").write_text("{}")
+    cfg = SingleImageSetConfig(yaw_step_deg=360, resolutions=(256,), workers=1, seed=1, photo=True)
+    write_single_image_set([scan], tmp_path / "views", cfg, progress=False)
+    view = next((tmp_path / "views" / "s" / "views").iterdir())
+    depth = json.loads((view / "view.json").read_text())["photo"]["subject_depth_m"]
+    cam = load_camera(view / "camera_256.json")
+    rec = load(None)
+    with pytest.raises(InputError, match="needs the subject's depth"):
+        rec.field(view / "rgb_256.png", view / "mask_256.png", cam)
+    mesh = rec.digitize(view / "rgb_256.png", view / "mask_256.png", cam, subject_depth_m=depth,
+                        extract=ExtractConfig(resolution=64, progress=False), colors=False).mesh
+    gt = trimesh.load(scan / "scan.ply", process=False)
+    assert np.linalg.norm(mesh.bounds.mean(0) - gt.bounds.mean(0)) < 0.15  # on the GT, in its world frame
+    assert abs((mesh.bounds[1, 1] - mesh.bounds[0, 1]) - (gt.bounds[1, 1] - gt.bounds[0, 1])) < 0.2
