@@ -3,14 +3,17 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
 from recon.errors import InputError
-from recon.video_set import read_trained_video
 from recon.extract import ExtractConfig
+from recon.io import check_output_path
+from recon.parallel import ExecutorConfig
 from recon.post import PostConfig
+from recon.video_set import read_trained_video
 
 __all__ = ["VideoCalibrateCommand", "VideoMeshCommand"]
 
@@ -30,7 +33,6 @@ class VideoCalibrateCommand:
 
     def main(self) -> int:
         import neuralbody
-        from recon.io import check_output_path
 
         check_output_path(self.output, force=self.force, suffixes=(".safetensors",))
         if not self.levels or any(not lv > 0 for lv in self.levels):
@@ -59,28 +61,55 @@ class VideoMeshCommand:
     post: PostConfig = field(default_factory=lambda: PostConfig(keep_largest=True), metadata={"group": "post-processing"})
     colors: bool = field(default=True, metadata={"help": "vertex colours, as the training cameras see them"})
     stats: Optional[Path] = field(default=None, metadata={"help": "write the frames' records here (JSON)"})
+    workers: int = field(default=1, metadata={"help": "processes (or Ray tasks) meshing frames at once, each "
+                                                      "loading the model"})
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig, metadata={"group": "execution"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
 
     def main(self) -> int:
         import neuralbody
-        from recon.io import check_output_path, prepare_output_folder, write_json, write_mesh
-        from recon.pipeline import field_to_mesh
+        from recon.io import check_output_files, prepare_output_folder, write_json
+        from recon.parallel import run_jobs
 
+        if not isinstance(self.workers, int) or self.workers < 1:
+            raise InputError(f"workers: expected at least 1, got {self.workers}")
         rec = neuralbody.load(self.checkpoint)
         video = read_trained_video(rec.info, self.video)
         frames = list(self.frames) or video.frames
-        out = prepare_output_folder(self.output)
-        paths = [check_output_path(out / f"{f}.ply", force=self.force) for f in frames]
+        paths = check_output_files(self.output, [f"{f}.ply" for f in frames], force=self.force)
         if self.stats is not None:
             check_output_path(self.stats, force=self.force, suffixes=(".json",))
-        records = []
-        for f, path in zip(frames, paths):
-            # --level (the extraction's) overrides the model file's calibrated level
-            result = field_to_mesh(rec.field(video, f, self.extract.level), self.extract, self.post, colors=self.colors)
-            write_mesh(result.mesh, path, force=self.force)
-            records.append({**result.record, "output": str(path)})
-            print(f"wrote {path}: {result.record['faces']} faces, watertight={result.record['watertight']}; "
-                  f"{result.record['seconds']['total']:.1f} s")
+        prepare_output_folder(self.output)
+        records = {}
+
+        def report(record: dict) -> None:
+            records[record["frame"]] = record
+            print(f"wrote {record['output']}: {record['faces']} faces, watertight={record['watertight']}; "
+                  f"{record['seconds']['total']:.1f} s")
+
+        run_jobs(mesh_frame, [(self, f, str(path)) for f, path in zip(frames, paths)], workers=self.workers,
+                 executor=self.executor, memory_gb=2.0, on_result=report)
         if self.stats is not None:
-            write_json({"frames": records}, self.stats, force=self.force)
+            write_json({"frames": [records[f] for f in frames]}, self.stats, force=self.force)
         return 0
+
+
+@functools.lru_cache(maxsize=2)
+def _loaded(checkpoint: Path, video: Optional[Path]):
+    """The model and its video, loaded once per process (a worker meshes many frames)."""
+    import neuralbody
+
+    rec = neuralbody.load(checkpoint)
+    return rec, read_trained_video(rec.info, video)
+
+
+def mesh_frame(cmd: VideoMeshCommand, frame: int, path: str) -> dict:
+    """One frame of ``recon video mesh`` (a job of :func:`recon.parallel.run_jobs`)."""
+    from recon.io import write_mesh
+    from recon.pipeline import field_to_mesh
+
+    rec, video = _loaded(cmd.checkpoint, cmd.video)
+    # --level (the extraction's) overrides the model file's calibrated level
+    result = field_to_mesh(rec.field(video, frame, cmd.extract.level), cmd.extract, cmd.post, colors=cmd.colors)
+    write_mesh(result.mesh, path, force=cmd.force)
+    return {**result.record, "frame": frame, "output": path}

@@ -6,6 +6,7 @@ finds its method through :mod:`recon.methods`, so this module imports no network
 
 from __future__ import annotations
 
+import functools
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,6 +15,7 @@ from typing import Literal, Optional
 from .errors import InputError, ReconError
 from .extract import ExtractConfig
 from .image import IMAGE_SUFFIXES, MAX_IMAGE_PIXELS
+from .parallel import ExecutorConfig
 from .post import PostConfig
 
 __all__ = ["ExtractCommand", "DigitizeCommand", "SurfaceOverrides", "IMAGE_SUFFIXES"]
@@ -156,6 +158,9 @@ class DigitizeCommand:
     post: PostConfig = field(default_factory=_default_post, metadata={"group": "post-processing"})
     max_image_pixels: int = field(
         default=MAX_IMAGE_PIXELS, metadata={"help": "refuse image files whose header claims more pixels (before decoding)"})
+    workers: int = field(default=1, metadata={"help": "a folder of images: processes (or Ray tasks) digitizing at "
+                                                      "once, each loading the model"})
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig, metadata={"group": "execution"})
     stats: Optional[Path] = field(default=None, metadata={"help": "write a JSON record of the run here"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
 
@@ -227,58 +232,88 @@ class DigitizeCommand:
         return self.save_mask / f"{image.stem}.png" if folder else self.save_mask
 
     def main(self) -> int:
-        from .camera import load_camera
-        from .io import check_output_path, prepare_output_folder, write_json, write_mesh
+        from .io import check_output_path, prepare_output_folder, write_json
         from .methods import load_method
-        from .pipeline import field_to_mesh
+        from .parallel import run_jobs
+
         from .train import resolve_device
 
-        method = load_method(self.method, "image")
+        load_method(self.method, "image")  # an unknown method or device is refused before anything else
+        resolve_device(self.device)
+        if not isinstance(self.workers, int) or self.workers < 1:
+            raise InputError(f"workers: expected at least 1, got {self.workers}")
         jobs = self.jobs()
         if self.stats is not None:
             check_output_path(self.stats, force=self.force, suffixes=(".json",))
-        model = method.load(self.checkpoint, resolve_device(self.device))
-        extract = ExtractConfig(resolution=self.resolution, dense=self.dense,
-                                coarse_resolution=self.coarse_resolution, memory_limit_gb=self.memory_limit_gb)
-        extract.validate()
+        self._extract().validate()
         folder = self.image.is_dir()
         if folder:
             prepare_output_folder(self.output)
             if self.save_mask is not None:
                 prepare_output_folder(self.save_mask)
-        records, failed, skipped = [], [], []
-        for img, mask, cam, out in jobs:
-            if folder and out.exists() and not self.force:
-                skipped.append(out)  # a re-run resumes: finished meshes are kept
-                continue
-            try:
-                out = check_output_path(out, force=self.force)
-                source = model.field(
-                    img, mask, load_camera(cam) if cam is not None else None, subject_depth_m=self.subject_depth_m,
-                    subject_size_m=self.subject_size_m, max_image_pixels=self.max_image_pixels,
-                    output_frame=self.output_frame, save_mask=self._mask_path(img, folder),
-                    **self.surface.as_kwargs(),
-                )
-                result = field_to_mesh(source, extract, self.post, colors=self.colors)
-                write_mesh(result.mesh, out, force=self.force)
-            except ReconError as exc:  # a bad input or a field without surface: the other images go on
-                if not folder:
-                    raise
-                failed.append((img, str(exc)))
-                print(f"error: {img.name}: {exc}", file=sys.stderr)
-                continue
-            record = {"method": self.method, **result.record, "output": str(out)}
+        todo = [job for job in jobs if not (folder and job[3].exists() and not self.force)]  # a re-run resumes
+        if len(todo) < len(jobs):
+            print(f"kept {len(jobs) - len(todo)} mesh(es) already in {self.output} (--force redoes them)",
+                  file=sys.stderr)
+        records, failed = [], []
+
+        def report(result: dict) -> None:
+            if "error" in result:
+                failed.append(Path(result["image"]))
+                print(f"error: {Path(result['image']).name}: {result['error']}", file=sys.stderr)
+                return
+            record = result["record"]
             records.append(record)
             for note in record["notes"]:
                 print(f"note: {note}", file=sys.stderr)
-            _print_written(out, record)
-        if skipped:
-            print(f"kept {len(skipped)} mesh(es) already in {self.output} (--force redoes them)", file=sys.stderr)
+            _print_written(Path(record["output"]), record)
+
+        run_jobs(digitize_item, [(self, *job, folder) for job in todo], workers=self.workers,
+                 executor=self.executor, on_result=report)
         if self.stats is not None and records:
             write_json(records[0] if len(records) == 1 and not folder else {"images": records}, self.stats,
                        force=self.force)
         if failed:
-            print(f"error: {len(failed)} of {len(jobs)} image(s) failed: {', '.join(p.name for p, _ in failed)}; "
+            print(f"error: {len(failed)} of {len(todo)} image(s) failed: {', '.join(p.name for p in failed)}; "
                   "a re-run without --force redoes only these", file=sys.stderr)
             return 1
         return 0
+
+    def _extract(self) -> ExtractConfig:
+        return ExtractConfig(resolution=self.resolution, dense=self.dense, coarse_resolution=self.coarse_resolution,
+                             memory_limit_gb=self.memory_limit_gb)
+
+
+@functools.lru_cache(maxsize=2)
+def _loaded_model(method: str, checkpoint: Optional[Path], device: str):
+    """A method's model, loaded once per process (a worker digitizes many images)."""
+    from .methods import load_method
+    from .train import resolve_device
+
+    return load_method(method, "image").load(checkpoint, resolve_device(device))
+
+
+def digitize_item(cmd: DigitizeCommand, image: Path, mask: Optional[Path], camera: Optional[Path], out: Path,
+                  folder: bool) -> dict:
+    """One image of ``recon digitize`` (a job of :func:`recon.parallel.run_jobs`):
+    ``{"record": ...}`` once its mesh is written, or, in folder mode, ``{"error": ...}``
+    when this image fails (a bad input, a field without surface), so the others go on."""
+    from .camera import load_camera
+    from .io import check_output_path, write_mesh
+    from .pipeline import field_to_mesh
+
+    model = _loaded_model(cmd.method, cmd.checkpoint, cmd.device)
+    try:
+        out = check_output_path(out, force=cmd.force)
+        source = model.field(
+            image, mask, load_camera(camera) if camera is not None else None, subject_depth_m=cmd.subject_depth_m,
+            subject_size_m=cmd.subject_size_m, max_image_pixels=cmd.max_image_pixels,
+            output_frame=cmd.output_frame, save_mask=cmd._mask_path(image, folder), **cmd.surface.as_kwargs(),
+        )
+        result = field_to_mesh(source, cmd._extract(), cmd.post, colors=cmd.colors)
+        write_mesh(result.mesh, out, force=cmd.force)
+    except ReconError as exc:
+        if not folder:
+            raise
+        return {"image": str(image), "error": str(exc)}
+    return {"image": str(image), "record": {"method": cmd.method, **result.record, "output": str(out)}}

@@ -74,6 +74,12 @@ def test_the_calibrated_model_meshes_a_frame_in_the_world_through_the_pipeline(t
     record = json.loads((tmp_path / "m.json").read_text())["frames"][0]
     assert record["density_level"] == cal.level and record["video_frame"] == 0
     assert main(["video", "mesh", str(run / "model.safetensors"), "-o", str(tmp_path / "m2")]) == 2  # uncalibrated
+    # both frames on two worker processes: the same files as one after the other in this one
+    for name, workers in (("serial", "1"), ("pool", "2")):
+        assert main(["video", "mesh", str(tmp_path / "cal.safetensors"), "-o", str(tmp_path / name), "--resolution",
+                     "32", "--workers", workers]) == 0
+    for f in (0, 1):
+        assert (tmp_path / "serial" / f"{f}.ply").read_bytes() == (tmp_path / "pool" / f"{f}.ply").read_bytes()
     # the benchmark: the method's meshes beside the naked body and the visual hull, in one run
     assert main(["bench", "video", str(tmp_path / "cal.safetensors"), "--frames", "0", "--resolution", "32",
                  "--hull-voxel-m", "0.03", "--output-dir", str(tmp_path / "bench")]) == 0

@@ -488,3 +488,19 @@ def test_perspective_photo_is_digitized_as_weak_perspective(tmp_path):
     gt = trimesh.load(scan / "scan.ply", process=False)
     assert np.linalg.norm(mesh.bounds.mean(0) - gt.bounds.mean(0)) < 0.15  # on the GT, in its world frame
     assert abs((mesh.bounds[1, 1] - mesh.bounds[0, 1]) - (gt.bounds[1, 1] - gt.bounds[0, 1])) < 0.2
+
+
+def test_folder_on_two_workers_gives_the_same_meshes(tmp_path, person_image, write_image):
+    from recon.cli import main
+
+    img, mask = person_image(h=160, w=120)
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for name, flip in (("a", False), ("b", True)):
+        write_image(photos / f"{name}.png", img[:, ::-1] if flip else img)
+        write_image(photos / f"{name}_mask.png", (mask[:, ::-1] if flip else mask).astype(np.uint8) * 255)
+    fast = ["--resolution", "32", "--no-colors"]
+    assert main(["digitize", str(photos), "-o", str(tmp_path / "one"), *fast]) == 0
+    assert main(["digitize", str(photos), "-o", str(tmp_path / "two"), "--workers", "2", *fast]) == 0
+    for name in ("a", "b"):
+        assert (tmp_path / "one" / f"{name}.ply").read_bytes() == (tmp_path / "two" / f"{name}.ply").read_bytes()
