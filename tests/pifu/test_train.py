@@ -1,6 +1,7 @@
 """PIFu training on the shared trainer: overfitting one scan, depth maps, validation,
 fine-tuning, resume, 2-process DDP over gloo, model files."""
 
+import dataclasses
 import json
 import os
 import pickle
@@ -212,8 +213,14 @@ def test_corrupt_and_mismatched_checkpoints(tmp_path, tiny_config):
               metadata={"format": "recon-pifu-model/2", "config": json.dumps(config_to_dict(other)),
                         "inference": json.dumps({"level": 0.5, "depth_margin_m": None, "silhouette_fill": None,
                                                  "silhouette_fill_floor": 0.0}), "info": "{}"})
+    with pytest.raises(InputError, match="describes a model of [0-9,]+ bytes of weights, more than the file's"):
+        load_model(tmp_path / "mix.safetensors")  # refused before the larger model is built
+    big = {k: v.contiguous() for k, v in build_model(other).state_dict().items()}  # and the other way round
+    save_file(big, str(tmp_path / "mix2.safetensors"), metadata={
+        "format": "recon-pifu-model/2", "config": json.dumps(config_to_dict(cfg)),
+        "inference": json.dumps(dataclasses.asdict(settings)), "info": "{}"})
     with pytest.raises(InputError, match="do not match the model"):
-        load_model(tmp_path / "mix.safetensors")
+        load_model(tmp_path / "mix2.safetensors")
     # a config from another version of the code
     data = config_to_dict(cfg)
     data["head"]["dropout"] = 0.1

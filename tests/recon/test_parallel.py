@@ -31,7 +31,8 @@ JOBS = textwrap.dedent('''
 ''')
 
 RUNNER = textwrap.dedent('''
-    import sys
+    import signal, sys
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # a background shell may have left it ignored
     sys.path.insert(0, sys.argv[1])
     from slowjobs import slow
     from recon.parallel import run_jobs
@@ -191,8 +192,10 @@ def test_executor_settings_are_checked():
 def test_ctrl_c_on_ray_leaves_only_complete_items(tmp_path):
     pytest.importorskip("ray")
     out = tmp_path / "scans"
-    proc = subprocess.Popen([sys.executable, "-m", "recon.cli", "synth", "scans", "--count", "6", "--tiny", "--workers",
-                             "2", "--backend", "ray", "-o", str(out)], start_new_session=True,
+    argv = ["synth", "scans", "--count", "6", "--tiny", "--workers", "2", "--backend", "ray", "-o", str(out)]
+    script = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+              f"from recon.cli import main; sys.exit(main({argv!r}))")  # SIGINT as in a terminal, wherever pytest runs
+    proc = subprocess.Popen([sys.executable, "-c", script], start_new_session=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert _wait_for(lambda: any(out.glob("scan_*")), limit_s=120)
     os.killpg(proc.pid, signal.SIGINT)
