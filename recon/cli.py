@@ -142,7 +142,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt as exc:
         # a resumable job says what it kept; other verbs write every output atomically
-        print(f"recon: interrupted; {exc or 'no partial output was left behind'}", file=sys.stderr)
+        print(f"recon: interrupted; {str(exc) or 'no partial output was left behind'}", file=sys.stderr)
         return 130
 
 

@@ -286,3 +286,17 @@ def test_bench_extract_repeat_counts_runs(tmp_path, capsys):
                  "--load-workers", "0", "--output-dir", str(out)]) == 0
     record = json.loads((out / "bench_extract_repeat.json").read_text())
     assert record["runs"] == 2 and record["failures"] == [] and "0 of 2 adaptive runs differ" in capsys.readouterr().out
+
+
+def test_ctrl_c_message_is_the_jobs_own_or_the_generic_one(monkeypatch, capsys, tmp_path):
+    from recon.commands import ExtractCommand
+    from recon.errors import Interrupted
+
+    def interrupt(self, exc):
+        raise exc
+
+    for exc, text in ((KeyboardInterrupt(), "interrupted; no partial output was left behind"),
+                      (Interrupted("3 of 5 items are complete"), "interrupted; 3 of 5 items are complete")):
+        monkeypatch.setattr(ExtractCommand, "main", lambda self, exc=exc: interrupt(self, exc))
+        assert main(["extract", "--field", "sphere", "-o", str(tmp_path / "s.ply")]) == 130
+        assert text in capsys.readouterr().err
