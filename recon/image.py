@@ -146,8 +146,13 @@ def read_image(path: str | Path, *, max_pixels: int | None = MAX_IMAGE_PIXELS,
     Grayscale becomes three equal channels; 16-bit images are scaled to [0, 1]. Files
     over ``max_pixels`` are refused from their header; with ``max_side`` the image is
     downscaled while (JPEG) or right after decoding, before conversion to float."""
-    path = Path(path)
-    img, _ = _imread(path, "image", max_pixels=max_pixels, max_side=max_side)
+    rgb, alpha, _ = _read_image(Path(path), max_pixels, max_side)
+    return rgb, alpha
+
+
+def _read_image(path: Path, max_pixels: int | None, max_side: int | None):
+    """:func:`read_image` and the file's ``(width, height)`` (its header, read once)."""
+    img, size = _imread(path, "image", max_pixels=max_pixels, max_side=max_side)
     if img.ndim == 2:
         img = img[..., None]
     if img.ndim != 3 or img.shape[2] not in (1, 2, 3, 4):
@@ -157,7 +162,7 @@ def read_image(path: str | Path, *, max_pixels: int | None = MAX_IMAGE_PIXELS,
     alpha = unit[..., c - 1] if c in (2, 4) else None
     colour = unit[..., :1] if c <= 2 else unit[..., 2::-1]  # OpenCV is BGR(A)
     rgb = np.repeat(colour, 3, 2) if colour.shape[2] == 1 else colour
-    return np.ascontiguousarray(rgb), alpha
+    return np.ascontiguousarray(rgb), alpha, size
 
 
 def read_mask(path: str | Path, shape: tuple[int, int], *, max_pixels: int | None = MAX_IMAGE_PIXELS) -> np.ndarray:
@@ -242,9 +247,7 @@ def load_subject(image: str | Path, mask: str | Path | np.ndarray | None = None,
     image = Path(image)
     if mask is None:
         mask = sibling_mask(image)
-    size = image_size(image)
-    rgb, alpha = read_image(image, max_pixels=max_pixels, max_side=max_side)
-    w, h = size if size is not None else (rgb.shape[1], rgb.shape[0])
+    rgb, alpha, (w, h) = _read_image(image, max_pixels, max_side)
     shape = rgb.shape[:2]
     notes: list[str] = []
     factor = max(h, w) / max(shape)
