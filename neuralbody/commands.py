@@ -20,14 +20,16 @@ __all__ = ["VideoCalibrateCommand", "VideoMeshCommand"]
 
 @dataclass
 class VideoCalibrateCommand:
-    """Choose a Neural Body model's density level by the silhouette IoU of its meshes in the training views."""
+    """Choose a Neural Body model's surface level (a density, or an SDF model's distance) by the silhouette IoU of
+    its meshes in the training views."""
 
     checkpoint: Path = field(metadata={"help": "model.safetensors from recon video train", "positional": True})
     output: Path = field(metadata={"help": "the calibrated model file", "aliases": ("-o",)})
     video: Optional[Path] = field(default=None, metadata={"help": "the video (default: the one it was trained on)"})
     frames: tuple[int, ...] = field(default=(), metadata={"help": "frames to score (default: the first trained one)"})
-    levels: tuple[float, ...] = field(default=(2.0, 5.0, 10.0, 20.0, 50.0, 100.0),
-                                      metadata={"help": "candidate density levels (per metre)"})
+    levels: tuple[float, ...] = field(
+        default=(), metadata={"help": "candidate levels: densities per metre (default 2 5 10 20 50 100) or, for an "
+                                      "SDF model, distances in metres (default -0.01 -0.005 0 0.005 0.01)"})
     resolution: int = field(default=96, metadata={"help": "extraction resolution while scoring"})
     force: bool = field(default=False, metadata={"help": "overwrite the output"})
 
@@ -35,12 +37,16 @@ class VideoCalibrateCommand:
         import neuralbody
 
         check_output_path(self.output, force=self.force, suffixes=(".safetensors",))
-        if not self.levels or any(not lv > 0 for lv in self.levels):
-            raise InputError(f"levels: expected positive densities, got {list(self.levels)}")
         rec = neuralbody.load(self.checkpoint)
+        if rec.is_sdf:
+            if any(not abs(lv) < rec.band_m for lv in self.levels):
+                raise InputError(f"levels: expected signed distances (m) within the band (|level| < {rec.band_m}) "
+                                 f"for this SDF model, got {list(self.levels)}")
+        elif any(not lv > 0 for lv in self.levels):
+            raise InputError(f"levels: expected positive densities, got {list(self.levels)}")
         video = read_trained_video(rec.info, self.video)
         frames = list(self.frames) or video.frames[:1]
-        result = rec.calibrate_level(video, frames, levels=self.levels, resolution=self.resolution)
+        result = rec.calibrate_level(video, frames, levels=self.levels or None, resolution=self.resolution)
         for row in result["rows"]:
             print(f"level {row['level']:g}: silhouette IoU {row['silhouette_iou']:.3f}")
         rec.save(self.output)

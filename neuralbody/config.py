@@ -8,7 +8,10 @@ from dataclasses import dataclass, field
 from recon.checks import check_int, positive
 from recon.errors import InputError
 
-__all__ = ["NeuralBodyConfig", "named_config", "NAMED_CONFIGS"]
+__all__ = ["NeuralBodyConfig", "named_config", "NAMED_CONFIGS", "GEOMETRIES"]
+
+#: What the geometry head predicts (:attr:`NeuralBodyConfig.geometry`).
+GEOMETRIES = ("density", "sdf")
 
 
 @dataclass
@@ -31,6 +34,15 @@ class NeuralBodyConfig:
     frame_latent_dim: int = field(default=128, metadata={"help": "per-frame latent code (appearance) channels"})
     view_frequencies: int = field(default=4, metadata={"help": "octaves of the view direction's encoding"})
     position_frequencies: int = field(default=10, metadata={"help": "octaves of the position's encoding"})
+    geometry: str = field(
+        default="density",
+        metadata={"help": "what the geometry head predicts: a density (Neural Body's) or a signed distance whose "
+                          "density is VolSDF's Laplace CDF (sdf; the surface is its zero level)"})
+    sdf_beta_init_m: float = field(
+        default=0.02, metadata={"help": "sdf: initial scale beta (m) of the Laplace density; learnt"})
+    sdf_beta_min_m: float = field(
+        default=0.002, metadata={"help": "sdf: floor of beta (m); a sharper density than the ray samples can "
+                                         "resolve would not train"})
 
     def validate(self) -> None:
         for name in ("code_dim", "stem_channels", "frame_latent_dim"):
@@ -45,6 +57,13 @@ class NeuralBodyConfig:
             check_int("stage_convs", n, 0)
         for name in ("view_frequencies", "position_frequencies"):
             check_int(name, getattr(self, name), 0)
+        if self.geometry not in GEOMETRIES:
+            raise InputError(f"geometry: expected one of {list(GEOMETRIES)}, got {self.geometry!r}")
+        positive("sdf_beta_init_m", self.sdf_beta_init_m)
+        positive("sdf_beta_min_m", self.sdf_beta_min_m)
+        if self.sdf_beta_min_m > self.sdf_beta_init_m:
+            raise InputError(f"sdf_beta_min_m: expected at most sdf_beta_init_m ({self.sdf_beta_init_m}), got "
+                             f"{self.sdf_beta_min_m}")
 
     @property
     def feature_dim(self) -> int:
@@ -68,10 +87,11 @@ def _cpu() -> NeuralBodyConfig:
 NAMED_CONFIGS = {"paper": NeuralBodyConfig, "cpu": _cpu}
 
 
-def named_config(name: str) -> NeuralBodyConfig:
-    """``"paper"`` (Neural Body's sizes, for a GPU) or ``"cpu"`` (small)."""
+def named_config(name: str, geometry: str = "density") -> NeuralBodyConfig:
+    """``"paper"`` (Neural Body's sizes, for a GPU) or ``"cpu"`` (small), with a density
+    (Neural Body's) or signed-distance geometry head."""
     if name not in NAMED_CONFIGS:
         raise InputError(f"config: expected one of {sorted(NAMED_CONFIGS)}, got {name!r}")
-    cfg = NAMED_CONFIGS[name]()
+    cfg = dataclasses.replace(NAMED_CONFIGS[name](), geometry=geometry)
     cfg.validate()
-    return dataclasses.replace(cfg)
+    return cfg

@@ -11,7 +11,9 @@ Per frame the ``V`` codes (``code_dim``) sit on the posed vertices (V, 3), are
 voxelised at ``voxel_size_m`` (codes sharing a voxel are averaged) and pass through
 two submanifold convolutions and the stride-2 stages; a point's feature is the
 trilinear sample of every stage volume, concatenated (``feature_dim``). The density
-MLP maps it to ``σ ≥ 0`` (ReLU) and a hidden feature; the colour MLP joins that
+MLP maps it to ``σ ≥ 0`` (ReLU) and a hidden feature (with ``geometry="sdf"`` it
+maps it to a signed distance ``d`` in metres, positive outside, and ``σ`` is VolSDF's
+``Ψ_β(-d) / β``: :func:`laplace_density`); the colour MLP joins that
 feature with the frame's appearance latent, then with the encoded view direction and
 position, and returns RGB in [0, 1].
 """
@@ -27,7 +29,16 @@ from torch import nn
 from .config import NeuralBodyConfig
 from .sparse import SparseConv3d, SparseVolume, VoxelPooling, sample
 
-__all__ = ["SparseBlock", "LatentDiffusion", "NeuralBody", "positional_encoding", "to_body_frame", "rotation_matrix"]
+__all__ = ["SparseBlock", "LatentDiffusion", "NeuralBody", "positional_encoding", "to_body_frame", "rotation_matrix",
+           "laplace_density"]
+
+
+def laplace_density(sdf: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+    """VolSDF's density (per metre) of signed distances ``sdf`` (metres, positive
+    outside): ``Ψ_β(-d) / β`` with Ψ_β the CDF of a zero-mean Laplace of scale ``β`` (m):
+    ``1 / (2β)`` on the surface, ``→ 1/β`` deep inside, ``→ 0`` outside."""
+    tail = 0.5 * torch.exp(-sdf.abs() / beta)
+    return torch.where(sdf >= 0, tail, 1.0 - tail) / beta
 
 
 def rotation_matrix(axis_angle: torch.Tensor) -> torch.Tensor:
@@ -113,7 +124,9 @@ class NeuralBody(nn.Module):
             layers += [nn.Linear(prev, width), nn.ReLU(True)]
             prev = width
         self.trunk = nn.Sequential(*layers)
-        self.density_out = nn.Linear(prev, 1)
+        self.density_out = nn.Linear(prev, 1)  # density, or signed distance (m) with geometry "sdf"
+        if cfg.geometry == "sdf":
+            self.log_beta = nn.Parameter(torch.tensor(math.log(cfg.sdf_beta_init_m)))
         c0, c1 = cfg.colour_hidden
         self.colour_feature = nn.Linear(prev, c0)
         self.colour_latent = nn.Linear(c0 + cfg.frame_latent_dim, c0)
@@ -141,23 +154,46 @@ class NeuralBody(nn.Module):
         """(P, feature_dim): every stage volume sampled at body-frame points (P, 3)."""
         return torch.cat([sample(v, points) for v in volumes], 1)
 
+    @property
+    def is_sdf(self) -> bool:
+        """Whether the geometry head predicts a signed distance (else a density)."""
+        return self.cfg.geometry == "sdf"
+
+    def beta(self) -> torch.Tensor:
+        """The Laplace density's scale β (m) of an SDF model, at least ``sdf_beta_min_m``."""
+        return self.log_beta.exp().clamp(min=self.cfg.sdf_beta_min_m)
+
+    def _sigma(self, raw: torch.Tensor) -> torch.Tensor:
+        return laplace_density(raw, self.beta()) if self.is_sdf else F.relu(raw)
+
     def density(self, volumes: list[SparseVolume], points: torch.Tensor) -> torch.Tensor:
         """σ (P,) ≥ 0 per metre at body-frame points (P, 3)."""
-        return F.relu(self.density_out(self.trunk(self.features(volumes, points)))[:, 0])
+        return self._sigma(self.density_out(self.trunk(self.features(volumes, points)))[:, 0])
+
+    def signed_distance(self, volumes: list[SparseVolume], points: torch.Tensor) -> torch.Tensor:
+        """d (P,) in metres, positive outside, at body-frame points (P, 3); SDF models only."""
+        if not self.is_sdf:
+            raise ValueError("signed_distance: this model predicts a density (geometry 'density'), not a distance")
+        return self.density_out(self.trunk(self.features(volumes, points)))[:, 0]
 
     def forward(self, vertices_body: torch.Tensor, points: torch.Tensor, view_dirs: torch.Tensor,
-                frame: int) -> tuple[torch.Tensor, torch.Tensor]:
+                frame: int, probes: torch.Tensor | None = None):
         """(σ (P,), rgb (P, 3)) at body-frame points (P, 3) seen along unit body-frame
         directions (P, 3), in video frame ``frame`` whose posed vertices are
         ``vertices_body`` (V, 3): :meth:`encode` then :meth:`decode` (one call, so that
-        DDP sees the whole computation)."""
-        return self.decode(self.encode(vertices_body, frame), points, view_dirs, frame)
+        DDP sees the whole computation). With ``probes`` (Q, 3) (SDF models), the signed
+        distances (Q,) there come third, from the same volumes (the eikonal loss's)."""
+        volumes = self.encode(vertices_body, frame)
+        sigma, rgb = self.decode(volumes, points, view_dirs, frame)
+        if probes is None:
+            return sigma, rgb
+        return sigma, rgb, self.signed_distance(volumes, probes)
 
     def decode(self, volumes: list[SparseVolume], points: torch.Tensor, view_dirs: torch.Tensor,
                frame: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(σ (P,), rgb (P, 3)) from a frame's encoded volumes."""
         h = self.trunk(self.features(volumes, points))
-        sigma = F.relu(self.density_out(h)[:, 0])
+        sigma = self._sigma(self.density_out(h)[:, 0])
         latent = self.frame_latents.weight[frame][None].expand(len(points), -1)
         c = F.relu(self.colour_latent(torch.cat([self.colour_feature(h), latent], 1)))
         c = torch.cat([c, positional_encoding(view_dirs, self.cfg.view_frequencies),

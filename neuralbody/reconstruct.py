@@ -6,7 +6,8 @@ video's camera frame), so :func:`recon.pipeline.field_to_mesh` makes the mesh as
 every method. The density level of the surface is never a hand-picked constant:
 :meth:`VideoReconstructor.calibrate_level` chooses, among candidate levels, the one
 whose meshes' silhouettes best match the training masks (mean IoU), and the model
-file carries it.
+file carries it. An SDF model's surface is its zero level; calibration may move it by
+a few millimetres the same way.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ __all__ = ["VideoReconstructor", "load"]
 
 #: Candidate density levels (per metre) tried by :meth:`VideoReconstructor.calibrate_level`.
 CANDIDATE_LEVELS = (2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
+#: Candidate signed-distance levels (m) for SDF models.
+CANDIDATE_SDF_LEVELS = (-0.01, -0.005, 0.0, 0.005, 0.01)
 
 
 @dataclass
@@ -36,9 +39,19 @@ class VideoReconstructor:
     info: dict
 
     @property
+    def is_sdf(self) -> bool:
+        return self.model.is_sdf
+
+    @property
+    def level_key(self) -> str:
+        """Where ``info`` keeps the level: ``density_level`` or ``sdf_level``."""
+        return "sdf_level" if self.is_sdf else "density_level"
+
+    @property
     def level(self) -> float | None:
-        """The calibrated density level (None until :meth:`calibrate_level` has run)."""
-        v = self.info.get("density_level")
+        """The calibrated density level (None until :meth:`calibrate_level` has run); for
+        an SDF model the calibrated distance level, else 0 (its zero level set)."""
+        v = self.info.get(self.level_key, 0.0 if self.is_sdf else None)
         return None if v is None else float(v)
 
     @property
@@ -82,7 +95,11 @@ class VideoReconstructor:
         """Frame ``frame`` of ``video`` (a :class:`recon.video_set.VideoSet`) as a density
         field in world metres, with vertex colours seen from the training cameras."""
         level = self.level if level is None else float(level)
-        if level is None or not level > 0:
+        if self.is_sdf:
+            if not abs(level) < self.band_m:
+                raise InputError(f"level: expected a signed distance (m) within the band, |level| < {self.band_m}, "
+                                 f"got {level}")
+        elif level is None or not level > 0:
             raise InputError(f"level: expected a positive density level, got {level} (calibrate the model first: "
                              f"recon video calibrate)")
         t0 = time.perf_counter()
@@ -95,7 +112,8 @@ class VideoReconstructor:
         region = self.region(video, frame, body)
         reach = max(self.band_m, self.box_margin_m)
         lo, hi = verts.numpy().min(0) - reach, verts.numpy().max(0) + reach
-        fld = NeuralBodyField(self.model, volumes, lambda p: to_body_frame(p, Rh, Th), region, lo, hi, level)
+        fld = NeuralBodyField(self.model, volumes, lambda p: to_body_frame(p, Rh, Th), region, lo, hi, level,
+                              outside_m=self.band_m)
         centres = [-(np.asarray(c.R).T @ np.asarray(c.t)) for c in (video.cameras[v] for v in video.views)]
 
         def colours(vertices: np.ndarray) -> np.ndarray:
@@ -110,8 +128,8 @@ class VideoReconstructor:
             rgb = (rgb / len(centres)).clamp(0, 1).numpy()
             return np.concatenate([(rgb * 255 + 0.5).astype(np.uint8), np.full((len(rgb), 1), 255, np.uint8)], 1)
 
-        record = {"video": str(video.root), "video_frame": frame, "density_level": level, "region": region.kind,
-                  "band_m": self.band_m}
+        record = {"video": str(video.root), "video_frame": frame, self.level_key: level, "region": region.kind,
+                  "band_m": self.band_m, "geometry": self.model.cfg.geometry}
         return MethodField(fld, colors=colours, frame="world (the video's cameras), metres", record=record,
                            seconds={"encode": time.perf_counter() - t0})
 
@@ -163,10 +181,13 @@ class VideoReconstructor:
             opacity[p[:, 1], p[:, 0]] = out.opacity.numpy()
         return {"rgb": rgb, "opacity": opacity, "box": (int(u0), int(v0), int(u1), int(v1))}
 
-    def calibrate_level(self, video, frames: list[int], *, levels=CANDIDATE_LEVELS, resolution: int = 96) -> dict:
-        """Choose the density level whose meshes' silhouettes, rendered into the training
-        cameras, best match the training masks (mean IoU over ``frames`` and views);
-        sets :attr:`level` and returns the record (levels, IoUs, the choice)."""
+    def calibrate_level(self, video, frames: list[int], *, levels=None, resolution: int = 96) -> dict:
+        """Choose the level whose meshes' silhouettes, rendered into the training cameras,
+        best match the training masks (mean IoU over ``frames`` and views); sets
+        :attr:`level` and returns the record (levels, IoUs, the choice). ``levels``
+        default to :data:`CANDIDATE_LEVELS` (densities) or :data:`CANDIDATE_SDF_LEVELS`."""
+        if levels is None:
+            levels = CANDIDATE_SDF_LEVELS if self.is_sdf else CANDIDATE_LEVELS
         from recon.extract import ExtractConfig
         from recon.pipeline import field_to_mesh
         from recon.post import PostConfig
@@ -191,7 +212,7 @@ class VideoReconstructor:
                     ious.append(float((drawn & truth).sum() / union) if union else 0.0)
             rows.append({"level": float(level), "silhouette_iou": float(np.mean(ious))})
         best = max(rows, key=lambda r: r["silhouette_iou"])
-        self.info["density_level"] = best["level"]
+        self.info[self.level_key] = best["level"]
         self.info["level_calibration"] = {"frames": list(frames), "views": list(video.views),
                                           "resolution": resolution, "rows": rows}
         return {"rows": rows, "best": best}

@@ -7,7 +7,9 @@ samples where the person can be (``--region``, :mod:`neuralbody.region`: near th
 posed body or inside the training views' visual hull; the rest are empty), composites
 them over a black background and fits the masked image (colour MSE), the mask (opacity
 MSE, ``--mask-loss-weight``) and, optionally, opaque-or-empty rays (opacity entropy,
-``--opacity-entropy-weight``). Loop, run folder, resume and DDP are :mod:`recon.train`'s.
+``--opacity-entropy-weight``). With ``--geometry sdf`` the network predicts a signed
+distance (VolSDF's density of it is rendered) and an eikonal loss keeps it a distance
+(``--eikonal-weight``). Loop, run folder, resume and DDP are :mod:`recon.train`'s.
 """
 
 from __future__ import annotations
@@ -39,6 +41,10 @@ class TrainConfig:
     # one frame a step, as Neural Body trains on one image a step
     trainer: TrainerConfig = field(metadata={"group": "run", "defaults": {"batch_size": 1}})
     config: Literal["cpu", "paper"] = field(default="cpu", metadata={"help": "named model config"})
+    geometry: Literal["density", "sdf"] = field(
+        default="density",
+        metadata={"help": "the geometry head: a density (Neural Body's) or a signed distance rendered through "
+                          "VolSDF's Laplace density (sdf; meshed at its zero level, with an eikonal loss)"})
     frames: tuple[int, ...] = field(default=(), metadata={"help": "frames to train on (default: every frame)"})
     views: tuple[int, ...] = field(
         default=(), metadata={"help": "training cameras (default: splits.json's train_views, else every camera)"})
@@ -56,6 +62,12 @@ class TrainConfig:
     opacity_entropy_weight: float = field(
         default=0.0, metadata={"help": "weight of the rays' opacity binary entropy, which favours opaque or empty "
                                        "rays (0: off)"})
+    eikonal_weight: float = field(
+        default=0.1, metadata={"help": "sdf: weight of the eikonal loss (|grad d| - 1)^2 (0: off)"})
+    eikonal_points: int = field(
+        default=1024, metadata={"help": "sdf: evaluated samples a step whose distance gradient is penalised"})
+    eikonal_step_m: float = field(
+        default=0.005, metadata={"help": "sdf: step (m) of the central differences that give the gradient"})
     rays: RayConfig = field(default_factory=RayConfig, metadata={"group": "rays"})
 
     def validate(self) -> None:
@@ -63,7 +75,12 @@ class TrainConfig:
         if self.samples_per_ray < 2 or not self.band_m > 0 or not self.lr > 0 or not 0 < self.lr_final_fraction <= 1:
             raise InputError(f"samples_per_ray >= 2, band_m > 0, lr > 0 and lr_final_fraction in (0, 1]: got "
                              f"{self.samples_per_ray}, {self.band_m}, {self.lr}, {self.lr_final_fraction}")
-        for name in ("mask_loss_weight", "opacity_entropy_weight"):
+        if self.geometry not in ("density", "sdf"):
+            raise InputError(f"geometry: expected density or sdf, got {self.geometry!r}")
+        if not isinstance(self.eikonal_points, int) or self.eikonal_points < 1 or not self.eikonal_step_m > 0:
+            raise InputError(f"eikonal_points >= 1 and eikonal_step_m > 0: got {self.eikonal_points!r} and "
+                             f"{self.eikonal_step_m}")
+        for name in ("mask_loss_weight", "opacity_entropy_weight", "eikonal_weight"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"{name}: expected a weight >= 0, got {getattr(self, name)}")
         if self.region not in REGION_KINDS:
@@ -90,10 +107,20 @@ def training_views(cfg, root: Path) -> Optional[list[int]]:
     return None
 
 
-def render_rays(model, batch: dict, samples: int, region, *, stratified: bool, generator=None):
+#: The six central-difference offsets (unit steps along ±x, ±y, ±z) of the eikonal gradient.
+_STEPS = torch.tensor([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+
+
+def render_rays(model, batch: dict, samples: int, region, *, stratified: bool, generator=None,
+                eikonal: tuple[int, float] | None = None):
     """Render a batch's rays for its frame: ``(Composite, evaluated share)``. Samples
     outside ``region`` (a :class:`neuralbody.region.SampleRegion` of the frame, or a
-    callable ``verts_body -> SampleRegion``) are empty and skip the network."""
+    callable ``verts_body -> SampleRegion``) are empty and skip the network.
+
+    ``eikonal=(count, step_m)`` (SDF models) adds a third result: the mean of
+    ``(|∇d| - 1)²`` at ``count`` of the evaluated samples, the gradient by central
+    differences of ``step_m`` (numerical, as Neuralangelo's: the analytic gradient of
+    trilinear features sees one cell only), evaluated in the same forward call."""
     from .model import rotation_matrix
     from .render import composite, sample_depths
 
@@ -107,19 +134,30 @@ def render_rays(model, batch: dict, samples: int, region, *, stratified: bool, g
     if callable(region):
         region = region(verts_body)
     keep = region.contains(world, pts)
-    if bool(keep.all()):  # nothing to skip (the "box" region): no scatter
-        s_all, c_all = model(verts_body, pts, dirs, int(batch["frame"]))
-        sigma, rgb = s_all.to(pts.dtype), c_all.to(pts.dtype)
+    everything = bool(keep.all())  # nothing to skip (the "box" region): no scatter
+    inside = pts if everything else pts[keep]
+    extra = ()
+    if eikonal is not None:
+        count, step = eikonal
+        pick = torch.randint(len(inside), (min(count, len(inside)),), generator=generator) if len(inside) else \
+            torch.zeros(0, dtype=torch.int64)
+        extra = ((inside[pick.to(inside.device)][:, None, :] + step * _STEPS.to(inside)[None]).reshape(-1, 3),)
+    # the network runs even on no samples, so that the loss always has a graph
+    result = model(verts_body, inside, dirs if everything else dirs[keep], int(batch["frame"]), *extra)
+    s_in, c_in = result[0], result[1]
+    if everything:
+        sigma, rgb = s_in.to(pts.dtype), c_in.to(pts.dtype)
     else:
-        sigma = pts.new_zeros(len(pts))
-        rgb = pts.new_zeros(len(pts), 3)
-        # the network runs even on no samples, so that the loss always has a graph
-        s_in, c_in = model(verts_body, pts[keep], dirs[keep], int(batch["frame"]))
         index = (torch.nonzero(keep)[:, 0],)
-        sigma = sigma.index_put(index, s_in.to(sigma.dtype))
-        rgb = rgb.index_put(index, c_in.to(rgb.dtype))
+        sigma = pts.new_zeros(len(pts)).index_put(index, s_in.to(pts.dtype))
+        rgb = pts.new_zeros(len(pts), 3).index_put(index, c_in.to(pts.dtype))
     out = composite(sigma.reshape(t.shape), rgb.reshape(*t.shape, 3), t, far)
-    return out, float(keep.float().mean())
+    if eikonal is None:
+        return out, float(keep.float().mean())
+    d = result[2].float().reshape(-1, 3, 2)
+    grad = (d[..., 0] - d[..., 1]) / (2 * eikonal[1])
+    penalty = ((grad.norm(dim=1) - 1.0) ** 2).mean() if len(grad) else d.sum()
+    return out, float(keep.float().mean()), penalty
 
 
 def binary_entropy(p: torch.Tensor, eps: float = 1e-4) -> torch.Tensor:
@@ -133,6 +171,9 @@ class NeuralBodyTask:
     """Neural Body's part of a training run (:class:`recon.train.TrainTask`)."""
 
     resume_exempt = frozenset({"data"})
+    # runs saved before the SDF head trained a density, and the SDF settings were at their defaults
+    resume_added = {"geometry": "density", "eikonal_weight": 0.1, "eikonal_points": 1024, "eikonal_step_m": 0.005,
+                    "model": {"geometry": "density", "sdf_beta_init_m": 0.02, "sdf_beta_min_m": 0.002}}
 
     def __init__(self, cfg: TrainConfig) -> None:
         from recon.video_set import read_video_set
@@ -141,7 +182,7 @@ class NeuralBodyTask:
         self.cfg = cfg
         from .config import named_config
 
-        self.model_cfg = named_config(cfg.config)
+        self.model_cfg = named_config(cfg.config, cfg.geometry)
         root = Path(cfg.data)
         self.video = read_video_set(root, list(cfg.frames) or None, training_views(cfg, root))
         self.vertex_count = len(self.video.vertices(self.video.frames[0]))
@@ -184,11 +225,17 @@ class NeuralBodyTask:
 
     def loss(self, model, batch: list[dict], device) -> tuple[torch.Tensor, dict[str, float]]:
         """The mean over the step's frames (``--batch-size`` frames a step) of colour MSE
-        plus the weighted opacity-vs-mask MSE and opacity entropy."""
+        plus the weighted opacity-vs-mask MSE, opacity entropy and (SDF models) eikonal
+        loss."""
         total, parts = 0.0, {"colour_mse": 0.0, "mask_mse": 0.0, "opacity_entropy": 0.0, "evaluated_share": 0.0}
+        sdf = self.model_cfg.geometry == "sdf"
+        if sdf:
+            parts["eikonal"] = 0.0
         for item in batch:
             item = {k: v.to(device) if torch.is_tensor(v) else v for k, v in item.items()}
-            out, share = render_rays(model, item, self.cfg.samples_per_ray, self.region(item["frame"]), stratified=True)
+            eikonal = (self.cfg.eikonal_points, self.cfg.eikonal_step_m) if sdf and self.cfg.eikonal_weight else None
+            out, share, *eik = render_rays(model, item, self.cfg.samples_per_ray, self.region(item["frame"]),
+                                           stratified=True, eikonal=eikonal)
             colour = torch.mean((out.rgb.float() - item["rgb"]) ** 2)
             mask = torch.mean((out.opacity.float() - item["mask"]) ** 2)
             entropy = binary_entropy(out.opacity.float())
@@ -197,10 +244,15 @@ class NeuralBodyTask:
                 loss = loss + self.cfg.mask_loss_weight * mask
             if self.cfg.opacity_entropy_weight:
                 loss = loss + self.cfg.opacity_entropy_weight * entropy
+            terms = [("colour_mse", colour), ("mask_mse", mask), ("opacity_entropy", entropy), ("evaluated_share", share)]
+            if eik:
+                loss = loss + self.cfg.eikonal_weight * eik[0]
+                terms.append(("eikonal", eik[0]))
             total = total + loss / len(batch)
-            for k, v in (("colour_mse", colour), ("mask_mse", mask), ("opacity_entropy", entropy),
-                         ("evaluated_share", share)):
+            for k, v in terms:
                 parts[k] += float(v.detach() if torch.is_tensor(v) else v) / len(batch)
+        if sdf:
+            parts["beta_m"] = float(getattr(model, "module", model).beta().detach())
         return total, parts
 
     @torch.no_grad()

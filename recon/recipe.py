@@ -18,12 +18,16 @@ again: a finished step (its folder holds ``.recipe_done.json`` with the same com
 is skipped, and a ``train`` step whose run folder holds a checkpoint is continued with
 ``--resume``. ``--data DIR`` skips the ``data`` steps (the data is there already), and
 ``--steps N`` caps every training step at N steps, for a smoke run (recorded as such).
+Each step runs in its own interpreter, so code that changes on disk during a long
+recipe is picked up by the next step.
 """
 
 from __future__ import annotations
 
 import json
 import shlex
+import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -115,6 +119,23 @@ def shipped_recipe(name: str) -> Path:
     raise InputError(f"recipe {name!r}: no such file, and no method ships a recipe of that name")
 
 
+def _run_step(words: list[str]) -> int:
+    """Run one step's ``recon`` command in a fresh interpreter and return its exit status.
+    A recipe runs for hours: code changed on disk meanwhile must not meet the modules
+    imported before it (an ImportError halfway), and a step's memory is returned when it ends."""
+    proc = subprocess.Popen([sys.executable, "-m", "recon.cli", *words])
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        # the step had the same Ctrl-C: let it stop on its own (a trainer writes its checkpoint)
+        try:
+            proc.wait()
+        except KeyboardInterrupt:  # a second Ctrl-C: stop it now
+            proc.kill()
+            proc.wait()
+        raise
+
+
 @dataclass
 class RecipeCommand:
     """Run a recipe: every command that rebuilds a shipped model, resumable (recon.recipe)."""
@@ -133,8 +154,6 @@ class RecipeCommand:
     dry_run: bool = field(default=False, metadata={"help": "print the commands and run nothing"})
 
     def main(self) -> int:
-        from .cli import main as recon_main
-
         path = Path(self.recipe)
         if path.suffix != ".toml" and not path.exists():
             path = shipped_recipe(self.recipe)
@@ -169,7 +188,7 @@ class RecipeCommand:
                 continue
             step_dir.mkdir(parents=True, exist_ok=True)  # every step writes into its own folder
             t0 = time.perf_counter()
-            rc = recon_main(words)
+            rc = _run_step(words)
             if rc != 0:
                 raise InputError(f"recipe {recipe.name}: step {s.name} failed (exit {rc}); fix it and run the "
                                  f"recipe again to continue from there")

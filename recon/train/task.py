@@ -50,6 +50,10 @@ class TrainTask(Protocol):
     #: ``--resume`` without changing what is trained, e.g. the path of a data folder
     #: that moved. Everything else must stay as the run started.
     resume_exempt: frozenset[str] = frozenset()
+    #: Optional: settings added to :meth:`config_record` after runs were saved, each
+    #: with the value those runs trained with (nested as the record is), so that
+    #: ``--resume`` continues such a run while the setting keeps that value.
+    resume_added: dict = {}
 
     def config_record(self) -> dict:
         """The method's full training config as JSON values (model config, losses,

@@ -126,13 +126,16 @@ def _flatten(obj, prefix: str = "") -> dict:
 
 
 def config_differences(saved: dict, now: dict, exempt: frozenset[str] = RESUME_EXEMPT,
-                       task_exempt: frozenset[str] = frozenset()) -> list[str]:
+                       task_exempt: frozenset[str] = frozenset(), task_added: dict | None = None) -> list[str]:
     """``key: saved X, now Y`` for every setting that differs between two records
     ``{"trainer": ..., "task": ...}`` (nested keys dotted, e.g. ``task.model.hidden``),
     ignoring the trainer keys in ``exempt`` and the task keys (dotted, with everything
-    under them) in ``task_exempt``."""
+    under them) in ``task_exempt``. ``task_added`` maps task keys added after ``saved``
+    was written to the value its run trained with (a key it lacks counts as that)."""
     skip = tuple(f"trainer.{k}" for k in exempt) + tuple(f"task.{k}" for k in task_exempt)
     a, b = _flatten(to_json_values(saved)), _flatten(to_json_values(now))
+    for key, value in (_flatten(to_json_values(task_added)) if task_added else {}).items():
+        a.setdefault(f"task.{key}", value)
     absent = "(absent)"
     out = []
     for key in sorted(set(a) | set(b)):
@@ -157,7 +160,8 @@ def _clear_run(folder: Path) -> None:
             entry.unlink()
 
 
-def _prepare_run(cfg: TrainerConfig, record: dict, world: int, task_exempt: frozenset[str]) -> dict | None:
+def _prepare_run(cfg: TrainerConfig, record: dict, world: int, task_exempt: frozenset[str],
+                 task_added: dict | None = None) -> dict | None:
     """Rank 0's checks and folder work before anything trains. Returns the checkpoint's
     state on ``--resume`` (checked against ``record``), else None after clearing (with
     ``--force``) the folder and writing ``train_config.json``."""
@@ -172,7 +176,7 @@ def _prepare_run(cfg: TrainerConfig, record: dict, world: int, task_exempt: froz
             saved = json.loads(state["config"])
         except json.JSONDecodeError as e:
             raise InputError(f"checkpoint {ckpt}: its config record is not JSON ({e})") from None
-        diffs = config_differences(saved, record, task_exempt=task_exempt)
+        diffs = config_differences(saved, record, task_exempt=task_exempt, task_added=task_added)
         if state["world_size"] != world:
             diffs.append(f"world_size (processes): saved {state['world_size']}, now {world}")
         if diffs:
@@ -318,7 +322,8 @@ def _train(task: TrainTask, cfg: TrainerConfig, device: torch.device, rank: int,
     state, error = None, None
     if rank == 0:
         try:
-            state = _prepare_run(cfg, record, world, frozenset(getattr(task, "resume_exempt", ())))
+            state = _prepare_run(cfg, record, world, frozenset(getattr(task, "resume_exempt", ())),
+                                 getattr(task, "resume_added", None))
         except Exception as e:  # noqa: BLE001 - handed to every rank by _agree, then raised
             error = e
     _agree(dist, error)

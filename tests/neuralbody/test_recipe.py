@@ -12,7 +12,8 @@ def test_every_step_of_the_benchmark_recipe_is_a_valid_command(tmp_path):
         assert all("{" not in w for w in words)
         assert build_parser(words).parse_args(words).command_cls is not None  # argparse exits on a bad flag
     runs = [s.name for s in recipe.steps if s.kind == "train" and s.name != "main"]
-    assert runs == ["frames_1", "frames_5", "frames_15", "frames_30", "views_1", "views_2"]
+    assert runs == ["frames_1", "frames_5", "frames_15", "frames_30", "views_1", "views_2", "no_mask_loss", "entropy",
+                    "sdf"]
 
     def value(words, flag, n=1):
         i = words.index(flag)
@@ -32,3 +33,10 @@ def test_every_step_of_the_benchmark_recipe_is_a_valid_command(tmp_path):
     assert [len(values(steps[r], "--frames")) for r in ("frames_1", "frames_5", "frames_15")] == [1, 5, 15]
     assert "--frames" not in steps["frames_30"] and [values(steps[r], "--views") for r in ("views_1", "views_2")] == [
         ["0"], ["0", "4"]]
+    # the loss and geometry runs are the frames-30 run with one flag added
+    reference = steps["frames_30"]
+    for run, flag in (("no_mask_loss", ["--mask-loss-weight", "0"]), ("entropy", ["--opacity-entropy-weight", "0.01"]),
+                      ("sdf", ["--geometry", "sdf"])):
+        words = steps[run]
+        i = words.index(flag[0])
+        assert words[i:i + 2] == flag and words[:i] + words[i + 2:] == [w.replace("frames_30", run) for w in reference]

@@ -265,6 +265,12 @@ def test_config_differences_name_nested_keys_and_skip_exempt_ones():
                                               "task.model.hidden: saved 8, now 4"]
     assert config_differences(saved, now, task_exempt=frozenset({"model", "data"})) == []
     assert config_differences(saved, now, exempt=frozenset())[-1] == "trainer.stop_after: saved 2, now null"
+    # a setting added since the run was saved counts as the value that run trained with
+    now = {"trainer": saved["trainer"], "task": {**saved["task"], "loss": {"weight": 0.5}}}
+    assert config_differences(saved, now, task_added={"loss": {"weight": 0.5}}) == []
+    assert config_differences(saved, now, task_added={"loss": {"weight": 1.0}}) == [
+        "task.loss.weight: saved 1.0, now 0.5"]
+    assert config_differences(saved, now) == ["task.loss.weight: saved (absent), now 0.5"]
 
 
 def test_resume_needs_a_checkpoint(tmp_path):
