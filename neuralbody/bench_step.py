@@ -5,8 +5,11 @@ For each config (``cpu``, ``paper``) and region (``box``: every sample, Neural B
 own sampling; ``band``; ``band+hull``, see :mod:`neuralbody.region`) it times
 ``--steps`` full training steps (render, colour loss, backward, Adam) after one
 warm-up step per frame (which builds the frame's voxel sites), on the same rays, and records the share of samples the network
-evaluated. Figures: the median seconds per step, the speed-up of each region against
-``box`` within a config, and of ``cpu`` against ``paper`` within a region. Writes
+evaluated. Figures: the median seconds per step (and of its forward pass, backward
+pass and Adam update), the speed-up of each region against ``box`` within a config,
+and of ``cpu`` against ``paper`` within a region. ``--profile N`` then runs N more
+steps under ``torch.profiler`` and splits the forward pass into its labelled stages
+(region test, sparse CNN, feature lookup, MLPs, compositing). Writes
 ``bench_video_step.json``.
 """
 
@@ -42,6 +45,7 @@ class BenchVideoStepCommand:
     band_m: float = field(default=0.1, metadata={"help": "the band's reach (m)"})
     hull_dilate_px: int = field(default=3, metadata={"help": "mask growth (px) for the hull"})
     threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
+    profile: int = field(default=0, metadata={"help": "then profile this many steps per row: the forward pass by stage"})
     output_dir: Path = field(default=Path("out/bench_video_step"), metadata={"help": "folder for the JSON"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
 
@@ -62,8 +66,8 @@ def run_bench_video_step(cmd: BenchVideoStepCommand) -> int:
     bad = [r for r in cmd.regions if r not in REGION_KINDS]
     if bad or not cmd.regions:
         raise InputError(f"regions: expected some of {list(REGION_KINDS)}, got {list(cmd.regions)}")
-    if cmd.steps < 1:
-        raise InputError(f"steps: expected at least 1, got {cmd.steps}")
+    if cmd.steps < 1 or cmd.profile < 0:
+        raise InputError(f"steps >= 1 and profile >= 0: got {cmd.steps} and {cmd.profile}")
     model_cfgs = [named_config(c) for c in cmd.configs]  # refuses unknown names
     [json_path] = check_output_files(cmd.output_dir, ["bench_video_step.json"], force=cmd.force)
     if cmd.threads:
@@ -73,32 +77,43 @@ def run_bench_video_step(cmd: BenchVideoStepCommand) -> int:
     rays = VideoRays(video, RayConfig(rays_per_step=cmd.rays_per_step, edge_px=cmd.edge_px), seed=0)
     vertex_count = len(video.vertices(video.frames[0]))
     warm = len(rays)  # one untimed step per frame: each frame's voxel sites and rule books are built once
-    batches = [rays.item(i % len(rays), i // len(rays)) for i in range(warm + cmd.steps)]
+    batches = [rays.item(i % len(rays), i // len(rays)) for i in range(warm + cmd.steps + cmd.profile)]
     rows = []
     for mcfg in model_cfgs:
         for kind in cmd.regions:
             torch.manual_seed(0)
             model = NeuralBody(mcfg, vertex_count, len(video.frames))
             opt = torch.optim.Adam(model.parameters(), lr=5e-4)
-            seconds, shares = [], []
-            for k, batch in enumerate(batches):
+
+            def step(batch) -> tuple[float, float, float, float]:
+                """One training step: (forward, backward, Adam) seconds and the evaluated share."""
                 hull = rays.hull(batch["frame"], cmd.hull_dilate_px) if kind == "band+hull" else None
                 t0 = time.perf_counter()
                 out_, share = render_rays(model, batch, cmd.samples_per_ray,
                                           lambda verts: frame_region(kind, verts, cmd.band_m, hull), stratified=True)
                 loss = torch.mean((out_.rgb - batch["rgb"]) ** 2)
+                t1 = time.perf_counter()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
+                t2 = time.perf_counter()
                 opt.step()
-                if k >= warm:
-                    seconds.append(time.perf_counter() - t0)
-                    shares.append(share)
-            rows.append({"config": mcfg.name, "region": kind, "seconds_per_step": statistics.median(seconds),
-                         "evaluated_share": statistics.mean(shares), "samples_per_step": len(batch["rgb"]) *
-                         cmd.samples_per_ray, "parameters": sum(p.numel() for p in model.parameters())})
+                return t1 - t0, t2 - t1, time.perf_counter() - t2, share
+
+            timed = [step(b) for b in batches[:warm + cmd.steps]][warm:]
+            part = lambda i: statistics.median(t[i] for t in timed)  # noqa: E731
+            rows.append({"config": mcfg.name, "region": kind, "seconds_per_step": statistics.median(sum(t[:3]) for t in timed),
+                         "forward_s": part(0), "backward_s": part(1), "optimizer_s": part(2),
+                         "evaluated_share": statistics.mean(t[3] for t in timed), "samples_per_step":
+                         len(batches[0]["rgb"]) * cmd.samples_per_ray,
+                         "parameters": sum(p.numel() for p in model.parameters())})
             r = rows[-1]
-            print(f"{r['config']:>5} {r['region']:>9}: {r['seconds_per_step']:.3f} s/step, "
-                  f"{100 * r['evaluated_share']:.1f} % of samples evaluated", flush=True)
+            if cmd.profile:
+                r["forward_stages_s"] = _profile_stages(step, batches[warm + cmd.steps:])
+            print(f"{r['config']:>5} {r['region']:>9}: {r['seconds_per_step']:.3f} s/step (forward {r['forward_s']:.3f}, "
+                  f"backward {r['backward_s']:.3f}, Adam {r['optimizer_s']:.3f}), {100 * r['evaluated_share']:.1f} % "
+                  f"of samples evaluated", flush=True)
+            if cmd.profile:
+                print("       forward by stage: " + ", ".join(f"{k} {v:.3f} s" for k, v in r["forward_stages_s"].items()))
     by = {(r["config"], r["region"]): r for r in rows}
     for r in rows:
         box = by.get((r["config"], "box"))
@@ -116,3 +131,21 @@ def run_bench_video_step(cmd: BenchVideoStepCommand) -> int:
         print(f"{r['config']:>5} {r['region']:>9}: " + ", ".join(e for e in extra if e))
     print(f"wrote {json_path}")
     return 0
+
+
+#: The forward pass's labelled stages (``torch.profiler.record_function`` in the model and renderer).
+STAGES = {"nb.region": "region test", "nb.encode": "sparse CNN", "nb.features": "feature lookup", "nb.mlp": "MLPs",
+          "nb.composite": "compositing", "nb.eikonal": "eikonal probes"}
+
+
+def _profile_stages(step, batches) -> dict[str, float]:
+    """Mean seconds per step of each labelled forward stage over ``batches``, run under
+    the profiler (which slows them: compare the stages with each other, not with the
+    timed steps)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for b in batches:
+            step(b)
+    totals = {e.key: e.cpu_time_total for e in prof.key_averages() if e.key in STAGES}
+    return {STAGES[k]: totals[k] / 1e6 / len(batches) for k in STAGES if k in totals}

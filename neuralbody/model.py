@@ -25,6 +25,7 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.profiler import record_function  # stage labels for recon bench video-step --profile; ~6 µs each
 
 from .config import NeuralBodyConfig
 from .sparse import SparseConv3d, SparseVolume, VoxelPooling, sample
@@ -183,20 +184,25 @@ class NeuralBody(nn.Module):
         ``vertices_body`` (V, 3): :meth:`encode` then :meth:`decode` (one call, so that
         DDP sees the whole computation). With ``probes`` (Q, 3) (SDF models), the signed
         distances (Q,) there come third, from the same volumes (the eikonal loss's)."""
-        volumes = self.encode(vertices_body, frame)
+        with record_function("nb.encode"):
+            volumes = self.encode(vertices_body, frame)
         sigma, rgb = self.decode(volumes, points, view_dirs, frame)
         if probes is None:
             return sigma, rgb
-        return sigma, rgb, self.signed_distance(volumes, probes)
+        with record_function("nb.eikonal"):
+            return sigma, rgb, self.signed_distance(volumes, probes)
 
     def decode(self, volumes: list[SparseVolume], points: torch.Tensor, view_dirs: torch.Tensor,
                frame: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(σ (P,), rgb (P, 3)) from a frame's encoded volumes."""
-        h = self.trunk(self.features(volumes, points))
-        sigma = self._sigma(self.density_out(h)[:, 0])
-        latent = self.frame_latents.weight[frame][None].expand(len(points), -1)
-        c = F.relu(self.colour_latent(torch.cat([self.colour_feature(h), latent], 1)))
-        c = torch.cat([c, positional_encoding(view_dirs, self.cfg.view_frequencies),
-                       positional_encoding(points, self.cfg.position_frequencies)], 1)
-        rgb = torch.sigmoid(self.colour_out(F.relu(self.colour_view(c))))
+        with record_function("nb.features"):
+            features = self.features(volumes, points)
+        with record_function("nb.mlp"):
+            h = self.trunk(features)
+            sigma = self._sigma(self.density_out(h)[:, 0])
+            latent = self.frame_latents.weight[frame][None].expand(len(points), -1)
+            c = F.relu(self.colour_latent(torch.cat([self.colour_feature(h), latent], 1)))
+            c = torch.cat([c, positional_encoding(view_dirs, self.cfg.view_frequencies),
+                           positional_encoding(points, self.cfg.position_frequencies)], 1)
+            rgb = torch.sigmoid(self.colour_out(F.relu(self.colour_view(c))))
         return sigma, rgb

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Literal, Optional
 
 import torch
+from torch.profiler import record_function
 
 from recon.errors import InputError
 from recon.train.config import TrainerConfig
@@ -131,9 +132,10 @@ def render_rays(model, batch: dict, samples: int, region, *, stratified: bool, g
     world = (o[:, None, :] + t[..., None] * d[:, None, :]).reshape(-1, 3)
     pts = (world - batch["Th"]) @ R
     dirs = (d @ R)[:, None, :].expand(-1, samples, -1).reshape(-1, 3)
-    if callable(region):
-        region = region(verts_body)
-    keep = region.contains(world, pts)
+    with record_function("nb.region"):
+        if callable(region):
+            region = region(verts_body)
+        keep = region.contains(world, pts)
     everything = bool(keep.all())  # nothing to skip (the "box" region): no scatter
     inside = pts if everything else pts[keep]
     extra = ()
@@ -151,7 +153,8 @@ def render_rays(model, batch: dict, samples: int, region, *, stratified: bool, g
         index = (torch.nonzero(keep)[:, 0],)
         sigma = pts.new_zeros(len(pts)).index_put(index, s_in.to(pts.dtype))
         rgb = pts.new_zeros(len(pts), 3).index_put(index, c_in.to(pts.dtype))
-    out = composite(sigma.reshape(t.shape), rgb.reshape(*t.shape, 3), t, far)
+    with record_function("nb.composite"):
+        out = composite(sigma.reshape(t.shape), rgb.reshape(*t.shape, 3), t, far)
     if eikonal is None:
         return out, float(keep.float().mean())
     d = result[2].float().reshape(-1, 3, 2)

@@ -211,8 +211,11 @@ def test_the_step_benchmark_times_configs_and_regions_side_by_side(tiny_video, t
     out = tmp_path / "step"
     assert main(["bench", "video-step", str(tiny_video), "--configs", "cpu", "--regions", "band", "box", "--frames",
                  "0", "--steps", "1", "--rays-per-step", "64", "--samples-per-ray", "8", "--edge-px", "1", "--output-dir",
-                 str(out)]) == 0
+                 str(out), "--profile", "1"]) == 0
     rows = {r["region"]: r for r in json.loads((out / "bench_video_step.json").read_text())["rows"]}
     assert rows["box"]["evaluated_share"] == 1.0 and 0 < rows["band"]["evaluated_share"] < 1
     assert rows["box"]["speedup_vs_box"] == 1.0 and rows["band"]["speedup_vs_paper"] is None
+    for r in rows.values():  # the step's parts add up; the profile names every forward stage
+        assert r["seconds_per_step"] >= max(r["forward_s"], r["backward_s"], r["optimizer_s"]) > 0
+        assert set(r["forward_stages_s"]) == {"region test", "sparse CNN", "feature lookup", "MLPs", "compositing"}
     assert main(["bench", "video-step", str(tiny_video), "--regions", "sphere", "--output-dir", str(out)]) == 2
