@@ -15,12 +15,13 @@ from __future__ import annotations
 import platform
 import statistics
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
 
-from recon.commands import SurfaceOverrides
+from recon.commands import SurfaceOverrides, digitize_post
 from recon.errors import InputError
+from recon.post import PostConfig
 
 #: ``--mask-source`` choices: the GT mask, or the fallback of recon digitize
 MASK_SOURCES = ("gt", "grabcut")
@@ -38,6 +39,8 @@ class BenchDigitizeConfig:
     checkpoint: Optional[Path] = field(default=None, metadata={"help": "model.safetensors (default: the shipped one)"})
     output_dir: Path = field(default=Path("out/bench_digitize"), metadata={"help": "folder for the JSON, chart and meshes"})
     resolution: int = field(default=256, metadata={"help": "extraction resolution"})
+    interpolation: Literal["auto", "linear", "logit"] = field(
+        default="auto", metadata={"help": "vertex placement on grid edges (recon.extract; auto: logit for occupancy)"})
     image_resolution: int = field(default=512, metadata={"help": "which rendered size to feed (rgb_<R>.png)"})
     scans: int = field(default=20, metadata={"help": "held-out scans to use (first N)"})
     views_per_scan: int = field(default=4, metadata={"help": "views per scan (first N, in yaw order)"})
@@ -57,6 +60,7 @@ class BenchDigitizeConfig:
         default="cpu", metadata={"help": "where the network runs (auto: CUDA when torch sees a GPU)"})
     keep_meshes: bool = field(default=False, metadata={"help": "write each mesh to OUTPUT_DIR/meshes"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+    post: PostConfig = field(default_factory=digitize_post, metadata={"group": "post-processing"})
 
 
 def offset_mask(mask, pixels: int):
@@ -157,7 +161,8 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         modes = [False] + ([True] if k < cmd.dense_images else [])
         for dense in modes:
             result = rec.digitize(it["image"], mask, cam,
-                                  extract=ExtractConfig(resolution=cmd.resolution, dense=dense), colors=False,
+                                  extract=ExtractConfig(resolution=cmd.resolution, dense=dense,
+                                                        interpolation=cmd.interpolation), post=cmd.post, colors=False,
                                   subject_depth_m=depth, **cmd.surface.as_kwargs())
             mesh, record = result.mesh, result.record
             if it["scan"] not in gts:
@@ -218,6 +223,8 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "checkpoint": str(cmd.checkpoint or method.SHIPPED_CHECKPOINT),
         "checkpoint_info": rec.info,
         "resolution": cmd.resolution,
+        "interpolation": cmd.interpolation,
+        "post": asdict(cmd.post),
         "inference": inference,
         "mask_source": cmd.mask_source,
         "mask_offset_px": cmd.mask_offset_px,

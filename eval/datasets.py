@@ -30,6 +30,7 @@ finished; finished views are skipped when a run is resumed.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -45,6 +46,9 @@ from recon.errors import InputError, Interrupted
 from recon.parallel import ExecutorConfig, run_jobs
 from recon.render import Lighting, Renderer, normal_to_image
 from recon.single_image_set import file_name
+
+#: The settings a single-image set was rendered with (:meth:`SingleImageSetConfig.record`).
+SET_RECORD = "synth.json"
 
 __all__ = [
     "subject_centre",
@@ -91,6 +95,10 @@ class SingleImageSetConfig:
             raise InputError(f"margin: expected a positive factor (1.1 leaves 5% around the subject), got {self.margin}")
         if self.workers < 1:
             raise InputError(f"workers: expected at least 1, got {self.workers}")
+
+    def record(self) -> dict:
+        """What decides the views' content (``workers`` only decides how fast)."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k != "workers"}
 
     def views(self) -> list[tuple[float, float]]:
         yaws = np.arange(0.0, 360.0 - 1e-9, self.yaw_step_deg)
@@ -375,11 +383,13 @@ def write_single_image_set(scan_dirs: Sequence[Path], out_dir: Path, cfg: Single
                            executor: ExecutorConfig | None = None) -> dict:
     """Render every scan folder (``scan.ply`` inside) into ``out_dir`` (see module doc).
 
-    Resumable: finished views are skipped. Returns counts."""
+    Resumable: finished views are skipped; a folder rendered with other settings
+    (``SET_RECORD``) is refused. Returns counts."""
     cfg.validate()
-    from recon.io import prepare_output_folder
+    from recon.io import check_set_record, prepare_output_folder, write_json
 
-    out_dir = prepare_output_folder(out_dir)
+    check_set_record(out_dir, SET_RECORD, cfg.record(), "single-image set",
+                     "write to another folder, or remove this one to start over")
     views = cfg.views()
     scan_dirs = [Path(d) for d in scan_dirs]
     for d in scan_dirs:
@@ -388,6 +398,8 @@ def write_single_image_set(scan_dirs: Sequence[Path], out_dir: Path, cfg: Single
                 f"scan folder {d}: expected a complete scan (scan.ply and meta.json, as `recon synth scans` "
                 "writes them)"
             )
+    out_dir = prepare_output_folder(out_dir)
+    write_json(cfg.record(), out_dir / SET_RECORD, force=True)
     total = len(views) * len(scan_dirs)
     from tqdm import tqdm
 

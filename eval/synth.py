@@ -70,29 +70,22 @@ SET_RECORD = "synth.json"
 SCAN_MEMORY_GB = 1.0
 
 
+_REMEDY = "pass --force to redo every scan, or write to another folder"
+
+
 def _check_same_set(out_dir: Path, cfg: ScanSetConfig) -> None:
     """Refuse to resume a folder whose scans were made with other settings: those in its
     record, and the seed in each finished scan's ``meta.json`` (folders from before the
     record have only these)."""
-    wanted, found = cfg.record(), {}
-    record_path = out_dir / SET_RECORD
-    if record_path.is_file():
-        try:
-            found = json.loads(record_path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise InputError(f"{record_path}: not a readable record of the scan settings ({exc}); "
-                             "pass --force to redo the scans") from None
-    differ = [f"{k} {found[k]!r} (this run: {wanted[k]!r})" for k in wanted if k in found and found[k] != wanted[k]]
-    if not differ:
-        for meta in sorted(out_dir.glob("scan_*/meta.json")):
-            index = meta.parent.name.removeprefix("scan_")
-            seed = json.loads(meta.read_text()).get("seed") if index.isdigit() else None
-            if isinstance(seed, int) and seed != cfg.seed + int(index):
-                differ = [f"seed {seed - int(index)} ({meta.parent.name} has seed {seed}; this run: {cfg.seed})"]
-                break
-    if differ:
-        raise InputError(f"scan folder {out_dir}: its scans were made with {', '.join(differ)}; expected the same "
-                         "settings to resume (pass --force to redo every scan, or write to another folder)")
+    from recon.io import check_set_record
+
+    check_set_record(out_dir, SET_RECORD, cfg.record(), "scan folder", _REMEDY)
+    for meta in sorted(out_dir.glob("scan_*/meta.json")):
+        index = meta.parent.name.removeprefix("scan_")
+        seed = json.loads(meta.read_text()).get("seed") if index.isdigit() else None
+        if isinstance(seed, int) and seed != cfg.seed + int(index):
+            raise InputError(f"scan folder {out_dir}: made with seed {seed - int(index)} ({meta.parent.name} has seed "
+                             f"{seed}; this run: {cfg.seed}); expected the same settings to resume ({_REMEDY})")
 
 
 def write_scan_set(out_dir: Path, cfg: ScanSetConfig, *, progress: bool = True, force: bool = False,

@@ -147,6 +147,16 @@ def _render_frame(out_dir: str, cfg: VideoConfig, frame: int) -> int:
     return frame
 
 
+#: The settings a video was rendered with (:func:`video_record`).
+SET_RECORD = "synth.json"
+
+
+def video_record(cfg: VideoConfig) -> dict:
+    """What decides the video's content: every :class:`VideoConfig` setting but ``workers``
+    (``cfg`` may be a command that extends the config)."""
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(VideoConfig) if f.name != "workers"}
+
+
 def write_video_set(out_dir: Path, cfg: VideoConfig, *, progress: bool = True, force: bool = False,
                     executor: ExecutorConfig | None = None) -> dict:
     """Write the clip into ``out_dir`` (created if its parent exists); resumable."""
@@ -154,9 +164,15 @@ def write_video_set(out_dir: Path, cfg: VideoConfig, *, progress: bool = True, f
     from recon.io import prepare_output_folder, write_json
 
     cfg.validate()
+    from recon.io import check_set_record
+
+    record = video_record(cfg)
+    check_set_record(out_dir, SET_RECORD, record, "video folder", "write to another folder, or remove this one to "
+                     "start over")
     out_dir = prepare_output_folder(out_dir)
     if (out_dir / "annots.npy").exists() and not force:
         raise InputError(f"{out_dir} already holds a finished video (annots.npy); pass --force to redo missing frames")
+    write_json(record, out_dir / SET_RECORD, force=True)
     for sub in [camera_folder(c) for c in range(cfg.views)] + [f"mask/{camera_folder(c)}" for c in range(cfg.views)]:
         (out_dir / sub).mkdir(parents=True, exist_ok=True)
     for sub in ("scans", "vertices", "params", "flags"):

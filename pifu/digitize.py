@@ -23,7 +23,9 @@ taken to a world frame:
 Depth carving. A model with depth maps (``PifuConfig.depth_maps``) predicts where
 the subject begins and ends along each pixel's ray. With a depth margin, occupancy
 is zero in front of the predicted front depth and behind the predicted back depth,
-each widened by the margin: a single image leaves depth open, and a hedging network
+each widened by the margin (a soft edge, :data:`CARVE_EDGE_M` wide: a hard cut through
+a sloping carve surface puts every vertex near a grid edge's middle and draws a
+staircase of terraces): a single image leaves depth open, and a hedging network
 grows thin sheets far in front of and behind the body (feet, hands), beyond what its
 own depth maps allow. The margin is calibrated with the level (``recon calibrate``)
 and carried by the model file's :class:`~pifu.config.InferenceConfig`.
@@ -66,7 +68,13 @@ from .image import crop_square, subject_box, to_network_input
 from .model import PixelAlignedIF
 
 __all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "image_camera", "DEFAULT_SUBJECT_SIZE_M",
-           "FILL_GRID", "FILL_DEPTHS"]
+           "FILL_GRID", "FILL_DEPTHS", "CARVE_EDGE_M"]
+
+#: Width (m) of the carve's soft edge: occupancy is multiplied by ``sigmoid(c / CARVE_EDGE_M)``
+#: of the signed depth ``c`` into the carving interval (zero beyond ``-10`` widths), so
+#: that extraction places the carved surface between grid samples (a few millimetres:
+#: well below a 256³ voxel of a 2 m view, ~8 mm, and the calibrated margins, ~5 cm).
+CARVE_EDGE_M = 0.002
 
 #: The assumed larger side of the subject's box (m) when no camera is given.
 DEFAULT_SUBJECT_SIZE_M = 1.7
@@ -111,6 +119,7 @@ class PifuField(Field):
         # normalised z is camera z times a[2] (> 0) plus an offset: the margin in those units
         margin = inference.depth_margin_m
         self._margin = None if margin is None else margin * float(a[2])
+        self._edge = CARVE_EDGE_M * float(a[2])
         self.fill_stats: dict | None = None
         self._gain = None
         if inference.silhouette_fill is not None:
@@ -133,13 +142,20 @@ class PifuField(Field):
         else:
             # the last stack's depths, looked up with the features the occupancy comes from
             occ, front, back = (t.float()[0] for t in self.model.query_with_depth(self.maps, n[None]))
-            keep &= self._uncarved(n[:, 2], front, back)
+            c = self._carve_depth(n[:, 2], front, back)
+            keep &= c > -10 * self._edge
+            occ = occ * torch.sigmoid(c / self._edge)
         return torch.where(keep, occ, torch.zeros_like(occ))
 
+    def _carve_depth(self, z: torch.Tensor, front: torch.Tensor, back: torch.Tensor) -> torch.Tensor:
+        """Signed normalised depth of ``z`` into the carving interval of the predicted
+        ``front`` and ``back`` depths (broadcast against ``z``): positive inside."""
+        return torch.minimum(z - (front - self._margin), (back + self._margin) - z)
+
     def _uncarved(self, z: torch.Tensor, front: torch.Tensor, back: torch.Tensor) -> torch.Tensor:
-        """Whether normalised depths ``z`` lie inside the carving interval of the given
-        predicted ``front`` and ``back`` depths (broadcast against ``z``)."""
-        return (z >= front - self._margin) & (z <= back + self._margin)
+        """Whether normalised depths ``z`` are not carved away entirely (inside the
+        carving interval or its soft edge)."""
+        return self._carve_depth(z, front, back) > -10 * self._edge
 
     @staticmethod
     def fill_grid() -> tuple[torch.Tensor, torch.Tensor]:

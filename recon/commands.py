@@ -102,7 +102,8 @@ class SurfaceOverrides:
                 "silhouette_fill_floor": self.silhouette_fill_floor}
 
 
-def _default_post() -> PostConfig:
+def digitize_post() -> PostConfig:
+    """Digitization's default post-processing (``recon digitize``, ``recon bench digitize``)."""
     return PostConfig(keep_largest=True)
 
 
@@ -140,6 +141,9 @@ class DigitizeCommand:
     memory_limit_gb: Optional[float] = field(
         default=None, metadata={"help": "refuse extraction work estimated above this many GB (default: 80%% of "
                                         "available memory)"})
+    interpolation: Literal["auto", "linear", "logit"] = field(
+        default="auto", metadata={"help": "vertex placement on grid edges: logit (auto, for occupancy: no terraces) "
+                                          "or linear (the values themselves)"})
     surface: SurfaceOverrides = field(default_factory=SurfaceOverrides, metadata={"group": "surface"})
     colors: bool = field(default=True, metadata={"help": "vertex colours sampled from the image (front projection)"})
     subject_size_m: float = field(
@@ -155,7 +159,7 @@ class DigitizeCommand:
                           "image (x right, y down, z away from the viewer, as the image's pixels)"})
     device: Literal["auto", "cpu", "cuda"] = field(
         default="auto", metadata={"help": "where the network runs (auto: CUDA when torch sees a GPU)"})
-    post: PostConfig = field(default_factory=_default_post, metadata={"group": "post-processing"})
+    post: PostConfig = field(default_factory=digitize_post, metadata={"group": "post-processing"})
     max_image_pixels: int = field(
         default=MAX_IMAGE_PIXELS, metadata={"help": "refuse image files whose header claims more pixels (before decoding)"})
     workers: int = field(default=1, metadata={"help": "a folder of images: processes (or Ray tasks) digitizing at "
@@ -281,7 +285,7 @@ class DigitizeCommand:
 
     def _extract(self) -> ExtractConfig:
         return ExtractConfig(resolution=self.resolution, dense=self.dense, coarse_resolution=self.coarse_resolution,
-                             memory_limit_gb=self.memory_limit_gb)
+                             memory_limit_gb=self.memory_limit_gb, interpolation=self.interpolation)
 
 
 @functools.lru_cache(maxsize=2)

@@ -38,6 +38,15 @@ changes. Raise ``coarse_resolution`` to shrink the limit. Unlike a thresholded
 octree (PIFuHD's refines where ``|v - level| < 0.05``), nothing depends on the
 field's contrast, so soft fields lose no voxels.
 
+Vertex placement. Marching cubes puts a vertex where the linear interpolation of
+the two samples of a grid edge crosses the level. For an occupancy field the samples
+are first mapped to logits, ``log(p / (1 - p))`` (``interpolation="auto"``): a
+network's occupancy is a sigmoid, nearly 0 or 1 a voxel away from its surface, and
+linear interpolation of such values puts every vertex near an edge's midpoint, which
+draws a staircase of terraces on any gently sloping surface; the logit of a sigmoid is
+smooth across the surface, so the vertex lands where the field crosses the level.
+Signs, and so the topology and the adaptive refinement, are the same either way.
+
 Blocks are meshed one by one with scikit-image (Lewiner's marching cubes, whose
 ambiguity choices depend only on the values of the face or cell concerned, so
 neighbouring blocks agree) and welded exactly by grid-edge identity.
@@ -49,7 +58,7 @@ import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field as dc_field
-from typing import TYPE_CHECKING, Optional
+from typing import TYPE_CHECKING, Literal, Optional
 
 import numpy as np
 
@@ -66,6 +75,11 @@ __all__ = ["ExtractConfig", "Extractor", "Extraction", "ExtractStats", "Grid", "
 # used for refinement and marching cubes' own inside test always agree and no
 # vertex lands exactly on a grid point.
 _AT_LEVEL = np.float32(-1e-30)
+
+#: Occupancies are clipped to [eps, 1 - eps] before the logit (|logit| <= 13.8).
+_LOGIT_EPS = 1e-6
+
+INTERPOLATIONS = ("auto", "linear", "logit")
 _VIRTUAL = np.float32(-1.0)  # value of the padding samples: "outside", never evaluated
 
 
@@ -90,6 +104,12 @@ class ExtractConfig:
     level: Optional[float] = dc_field(
         default=None, metadata={"help": "iso-level of the surface (default: the field's own, e.g. 0.5 for occupancy)"}
     )
+    interpolation: Literal["auto", "linear", "logit"] = dc_field(
+        default="auto",
+        metadata={"help": "where on a grid edge a vertex goes: at the level's crossing of the linearly interpolated "
+                          "values (linear) or of their logits (logit: for occupancy, no terraces); auto: logit for "
+                          "occupancy fields, linear otherwise"},
+    )
     chunk_size: int = dc_field(default=1 << 18, metadata={"help": "points per field evaluation batch"})
     memory_limit_gb: Optional[float] = dc_field(
         default=None, metadata={"help": "refuse work estimated above this many GB (default: 80%% of available memory)"}
@@ -109,6 +129,8 @@ class ExtractConfig:
             raise InputError(f"level: expected a finite number, got {self.level}")
         if self.memory_limit_gb is not None and not self.memory_limit_gb > 0:
             raise InputError(f"memory_limit_gb: expected a positive number, got {self.memory_limit_gb}")
+        if self.interpolation not in INTERPOLATIONS:
+            raise InputError(f"interpolation: expected one of {', '.join(INTERPOLATIONS)}, got {self.interpolation!r}")
 
 
 @dataclass(frozen=True)
@@ -145,6 +167,7 @@ class ExtractStats:
     resolution: int
     grid_shape: tuple[int, int, int]
     spacing_m: float
+    interpolation: str = "linear"  # of the vertex positions: linear or logit
     evaluations: int = 0
     dense_evaluations: int = 0
     evaluated_fraction: float = 0.0
@@ -179,9 +202,20 @@ class Extraction:
 # --------------------------------------------------------------------------- helpers
 
 
-def _signed(values: np.ndarray, level: float, inside_above: bool) -> np.ndarray:
-    """Field values → float32 ``g`` with ``g > 0`` exactly where the sample is inside."""
-    g = (values - np.float32(level)) if inside_above else (np.float32(level) - values)
+def _logit(p: np.ndarray) -> np.ndarray:
+    p = np.clip(np.asarray(p, np.float64), _LOGIT_EPS, 1 - _LOGIT_EPS)
+    return np.log(p) - np.log1p(-p)
+
+
+def _signed(values: np.ndarray, level: float, inside_above: bool, logit: bool = False) -> np.ndarray:
+    """Field values → float32 ``g`` with ``g > 0`` exactly where the sample is inside;
+    with ``logit``, the difference of the values' and the level's logits."""
+    if logit:
+        g = (_logit(values) - _logit(level)) if inside_above else (_logit(level) - _logit(values))
+        # a value on the level's side of the clip keeps its sign (the clip never moves one across)
+        g = np.where((values > level) == inside_above, np.maximum(g, 0), np.minimum(g, 0))
+    else:
+        g = (values - np.float32(level)) if inside_above else (np.float32(level) - values)
     g = g.astype(np.float32, copy=False)
     g[g == 0] = _AT_LEVEL
     return g
@@ -591,6 +625,13 @@ class Extractor:
     def extract(self, field: Field, *, keep_grid: bool = False) -> Extraction:
         cfg = self.config
         level = field.level if cfg.level is None else float(cfg.level)
+        from .field import FieldKind
+
+        occupancy = field.kind is FieldKind.OCCUPANCY
+        if cfg.interpolation == "logit" and not (occupancy and 0 < level < 1):
+            raise InputError(f"interpolation logit: needs an occupancy field with a level in (0, 1), got a "
+                             f"{field.kind.value} field at level {level}")
+        self._logit = cfg.interpolation == "logit" or (cfg.interpolation == "auto" and occupancy and 0 < level < 1)
         grid = Grid.from_bounds(field.bounds, cfg.resolution)
         limit = (
             int(cfg.memory_limit_gb * 2**30)
@@ -603,6 +644,7 @@ class Extractor:
             grid_shape=grid.shape,
             spacing_m=grid.spacing,
             dense_evaluations=grid.num_points,
+            interpolation="logit" if self._logit else "linear",
         )
         watch = Stopwatch()
         t0 = time.perf_counter()
@@ -636,7 +678,7 @@ class Extractor:
             with watch("evaluate"):
                 values = evaluate(field, grid.world(p_padded - 1), chunk_size=self.config.chunk_size, progress=False)
             stats.evaluations += len(values)
-            return _signed(values, level, field.inside_above)
+            return _signed(values, level, field.inside_above, self._logit)
 
         return fn
 
@@ -678,7 +720,7 @@ class Extractor:
             if bar is not None:
                 bar.close()
         stats.evaluations = grid.num_points
-        g = _signed(values, level, field.inside_above).reshape(grid.shape)
+        g = _signed(values, level, field.inside_above, self._logit).reshape(grid.shape)
         _check_has_surface(g, values, level, "grid samples")
         del values
         with watch("marching_cubes"):
@@ -713,7 +755,7 @@ class Extractor:
             lat_g[real] = sb.eval_fn(lat[real])
             sb._store(lat[real], lat_g[real])
         g_seen = lat_g[real]
-        _check_has_surface(g_seen, _unsigned(g_seen, level, field.inside_above), level, "coarse samples")
+        _check_has_surface(g_seen, _unsigned(g_seen, level, field.inside_above, self._logit), level, "coarse samples")
         lattice_sign = lat_g > 0
         with watch("refine"):
             mixed = sb._cell_mixed(lattice_sign[None])[0]
@@ -740,8 +782,11 @@ class Extractor:
         return verts, faces, lambda: (sb.sign_grid(lattice_sign), sb.evaluated_grid())
 
 
-def _unsigned(g: np.ndarray, level: float, inside_above: bool) -> np.ndarray:
+def _unsigned(g: np.ndarray, level: float, inside_above: bool, logit: bool = False) -> np.ndarray:
     """Inverse of :func:`_signed` for messages (recovers the field values)."""
+    if logit:
+        x = (g + _logit(level)) if inside_above else (_logit(level) - g)
+        return 1.0 / (1.0 + np.exp(-x))
     return (g + np.float32(level)) if inside_above else (np.float32(level) - g)
 
 

@@ -63,6 +63,7 @@ __all__ = [
     "OBJ_DIGITS",
     "atomic_output",
     "check_output_files",
+    "check_set_record",
     "remove_stale_temporaries",
     "atomic_write",
     "check_output_path",
@@ -187,6 +188,28 @@ def prepare_output_folder(path: PathLike) -> pathlib.Path:
 
 #: Names :func:`atomic_output` gives its temporary files (``.<name>.<8 random>.tmp<suffix>``).
 _TEMPORARY_NAME = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$")
+
+
+def check_set_record(folder: PathLike, name: str, wanted: dict, what: str, remedy: str) -> None:
+    """Refuse to resume a generated set in ``folder`` whose record ``folder/name`` (JSON,
+    the settings that decide the set's content) differs from ``wanted``: one folder must
+    never mix two sets. A folder without the record (new, or from before records) passes;
+    the caller writes ``wanted`` there once it starts. ``what`` names the set ("scan
+    folder"), ``remedy`` says what to do instead (e.g. "pass --force to redo every scan")."""
+    path = pathlib.Path(folder) / name
+    if not path.is_file():
+        return
+    try:
+        found = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(found, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable record of the {what}'s settings ({exc}); {remedy}") from None
+    wanted = to_json_values(wanted)
+    differ = [f"{k} {found[k]!r} (this run: {wanted[k]!r})" for k in wanted if k in found and found[k] != wanted[k]]
+    if differ:
+        raise InputError(f"{what} {pathlib.Path(folder)}: made with {', '.join(differ)}; expected the same settings "
+                         f"to resume ({remedy})")
 
 
 def remove_stale_temporaries(folder: PathLike) -> list[pathlib.Path]:

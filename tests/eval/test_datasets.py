@@ -112,6 +112,17 @@ def test_resume_skips_finished_views_and_ignores_half_written(tmp_path, scan_dir
     np.testing.assert_array_equal(_read(target / "rgb_32.png"), rgb_before)  # same seed -> same view
     assert not (out / "scan_000" / "views" / f".{target.name}.crashed").exists()  # the next run clears it
     assert write_single_image_set(scan_dirs[:1], out, cfg, progress=False)["views_written"] == 0
+    # the set's record: another seed or view step is refused by name, before anything is written
+    assert json.loads((out / "synth.json").read_text()) == {**cfg.record(), "pitches_deg": [0.0], "resolutions": [32]}
+    stamp = (out / "synth.json").stat().st_mtime_ns
+    other = SingleImageSetConfig(yaw_step_deg=90, resolutions=(32,), workers=1, seed=4)
+    with pytest.raises(InputError, match=r"single-image set .*: made with yaw_step_deg 120 \(this run: 90\), seed 0 "
+                                         r"\(this run: 4\)"):
+        write_single_image_set(scan_dirs[:1], out, other, progress=False)
+    assert (out / "synth.json").stat().st_mtime_ns == stamp and not (out / "scan_000" / "views" / view_name(90.0, 0.0)).exists()
+    # more workers render the same set
+    assert write_single_image_set(scan_dirs[:1], out, SingleImageSetConfig(yaw_step_deg=120, resolutions=(32,), workers=2),
+                                  progress=False)["views_written"] == 0
 
 
 def test_bad_input(tmp_path, scan_dirs):

@@ -66,6 +66,15 @@ def test_resume_and_refusal(video, tmp_path):
     (out / "params" / "1.npy").unlink()  # frame 1 is now incomplete
     counts = write_video_set(out, cfg, progress=False, force=True)
     assert counts["rendered"] == 1 and (out / "params" / "1.npy").is_file()
+    # the clip's record: other settings are refused by name, before anything is written
+    assert json.loads((out / "synth.json").read_text())["seed"] == 5 and "workers" not in json.loads(
+        (out / "synth.json").read_text())
+    (out / "params" / "1.npy").unlink()
+    other = VideoConfig(frames=2, views=3, train_views=2, resolution=48, tiny=True, workers=1, seed=5)
+    with pytest.raises(InputError, match=r"video folder .*: made with resolution 64 \(this run: 48\)"):
+        write_video_set(out, other, progress=False, force=True)
+    assert not (out / "params" / "1.npy").exists()
+    assert write_video_set(out, cfg, progress=False, force=True)["rendered"] == 1
     with pytest.raises(InputError, match="train_views"):
         VideoConfig(views=2, train_views=3).validate()
 

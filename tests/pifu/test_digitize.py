@@ -47,14 +47,16 @@ def test_frames_with_and_without_camera(tmp_path, tiny_model_file, person_image,
 def test_depth_carving_zeroes_occupancy_outside_the_predicted_interval(tmp_path, tiny_config, person_image,
                                                                      write_image):
     """With a depth margin, the field is the uncarved field between the predicted front
-    depth minus the margin and the back depth plus it, and zero outside; a model without
-    depth maps refuses a margin, and inf means no carving."""
+    depth minus the margin and the back depth plus it, and zero outside, with a soft edge
+    of CARVE_EDGE_M between (continuous, half the occupancy on the carve surface, so that
+    extraction places that surface between grid samples); a model without depth maps
+    refuses a margin, and inf means no carving."""
     import dataclasses
 
     import torch
 
     from pifu import load
-    from pifu.digitize import PifuField
+    from pifu.digitize import CARVE_EDGE_M, PifuField
 
     cfg = dataclasses.replace(tiny_config(), depth_maps=True)
     rec = load(save_model(tmp_path / "d.safetensors", build_model(cfg), cfg, info={"step": 0}))
@@ -69,17 +71,23 @@ def test_depth_carving_zeroes_occupancy_outside_the_predicted_interval(tmp_path,
     margin_m = 0.1
     carved = PifuField(rec.model, maps, p.frame, InferenceConfig(0.5, depth_margin_m=margin_m))
     a, b = p.frame.normalization()
-    # a ray through the image centre, every depth of the cube, in camera metres
-    zn = torch.linspace(-0.99, 0.99, 199)
+    m_n, edge = margin_m * a[2], CARVE_EDGE_M * a[2]
+    # a ray through the image centre: every depth of the cube and the carve's two edges, in camera metres
+    zn = torch.cat([torch.linspace(-0.99, 0.99, 199), torch.tensor([-0.2 - m_n, 0.3 + m_n]),
+                    -0.2 - m_n + torch.linspace(-12, 12, 241) * edge]).sort().values
     n = torch.stack([torch.zeros_like(zn), torch.zeros_like(zn), zn], 1).double()
     pts = ((n - torch.from_numpy(b)) / torch.from_numpy(a)).float()
     full, cut = plain(pts), carved(pts)
-    m_n = margin_m * a[2]
-    inside = (zn >= -0.2 - m_n + 1e-4) & (zn <= 0.3 + m_n - 1e-4)
-    outside = (zn < -0.2 - m_n - 1e-4) | (zn > 0.3 + m_n + 1e-4)
+    depth = torch.minimum(zn - (-0.2 - m_n), (0.3 + m_n) - zn)  # signed, into the interval
+    inside, outside = depth > 12 * edge, depth < -10 * edge - 1e-6
     assert inside.any() and outside.any()
-    torch.testing.assert_close(cut[inside], full[inside])
+    torch.testing.assert_close(cut[inside], full[inside], rtol=1e-4, atol=0)
     assert (cut[outside] == 0).all() and (full[outside] > 0).all()
+    on_edge = depth.abs() < 1e-6
+    torch.testing.assert_close(cut[on_edge], full[on_edge] / 2)
+    # across the front edge the carved field moves smoothly (samples 0.1 edge apart)
+    front = (zn - (-0.2 - m_n)).abs() <= 12 * edge
+    assert float((cut[front][1:] - cut[front][:-1]).abs().max().detach()) < 0.05
     assert carved.inference.depth_margin_m == margin_m and plain.inference.depth_margin_m is None
     assert rec.settings(depth_margin_m=float("inf")).depth_margin_m is None
     with pytest.raises(InputError, match="depth_margin_m"):

@@ -37,6 +37,30 @@ def test_sphere_radius_and_volume(resolution, dense):
     np.testing.assert_allclose(mesh.vertices.mean(0), center, atol=h / 4)  # world metres, no normalisation
 
 
+@pytest.mark.parametrize("dense", [False, True])
+def test_a_sharp_occupancy_is_placed_between_samples_on_its_logits(dense):
+    """A near-binary occupancy (a sigmoid a twentieth of a voxel wide) gives linear
+    interpolation vertices near edge midpoints, a staircase; on the logits they land on
+    the surface. Signs, hence the topology, are the same either way."""
+    center, radius = np.array([0.05, -0.1, 0.2]), 0.4
+    sphere = SphereField(center, radius)
+    h = Grid.from_bounds(sphere.bounds, 48).spacing
+    sharp = SoftOccupancyField(sphere, width=h / 20)
+    errors = {}
+    for how in ("linear", "logit", "auto"):
+        result = _run(sharp, 48, dense, interpolation=how)
+        r = np.linalg.norm(result.mesh.vertices - center, axis=1)
+        errors[how] = float(np.sqrt(np.mean((r - radius) ** 2))) / h
+        assert result.stats.interpolation == ("linear" if how == "linear" else "logit")
+        signs = result.sign_grid if how == "linear" else signs
+    assert errors["linear"] > 0.1 and errors["logit"] < 0.01 and errors["auto"] == errors["logit"]
+    assert np.array_equal(result.sign_grid, signs)
+    # a signed distance is placed linearly; logits are refused for it by name
+    assert _run(sphere, 32, dense).stats.interpolation == "linear"
+    with pytest.raises(InputError, match="interpolation logit: needs an occupancy field"):
+        _run(sphere, 32, dense, interpolation="logit")
+
+
 FIELDS = {
     "sphere": lambda: SphereField(radius=0.45),
     "torus": lambda: TorusField(major=0.3, minor=0.08),
@@ -265,6 +289,8 @@ def test_bad_config_values():
         Extractor(ExtractConfig(coarse_resolution=1))
     with pytest.raises(InputError, match="level: expected a finite number"):
         extract(SphereField(), level=float("nan"))
+    with pytest.raises(InputError, match="interpolation: expected one of auto, linear, logit, got 'cubic'"):
+        ExtractConfig(interpolation="cubic").validate()
 
 
 def test_memory_estimate_refuses_oversized_work():
