@@ -12,6 +12,7 @@ image (adaptive extraction; dense on the first few images for the ratio) and wri
 
 from __future__ import annotations
 
+import functools
 import platform
 import statistics
 import time
@@ -21,6 +22,7 @@ from typing import Literal, Optional
 
 from recon.commands import SurfaceOverrides, digitize_post
 from recon.errors import InputError
+from recon.parallel import ExecutorConfig, run_jobs
 from recon.post import PostConfig
 
 #: ``--mask-source`` choices: the GT mask, or the fallback of recon digitize
@@ -61,6 +63,9 @@ class BenchDigitizeConfig:
     keep_meshes: bool = field(default=False, metadata={"help": "write each mesh to OUTPUT_DIR/meshes"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
     post: PostConfig = field(default_factory=digitize_post, metadata={"group": "post-processing"})
+    workers: int = field(default=1, metadata={"help": "views digitized at once (the per-image seconds are then "
+                                                      "shared-machine figures)"})
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig, metadata={"group": "execution"})
 
 
 def offset_mask(mask, pixels: int):
@@ -129,12 +134,10 @@ def photo_depth(item: dict) -> float | None:
 def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     import numpy as np
 
-    from recon.camera import load_camera
-    from recon.extract import ExtractConfig
-    from recon.io import check_output_files, prepare_output_folder, read_mesh, write_json, write_mesh
+    from recon.io import check_output_files, prepare_output_folder, write_json
     from recon.methods import load_method
 
-    from .metrics import DEFINITION_VERSION, EvalConfig, evaluate_meshes
+    from .metrics import DEFINITION_VERSION
 
     json_path, chart_path = check_output_files(cmd.output_dir, ["bench_digitize.json", "bench_digitize.png"],
                                                force=cmd.force)
@@ -142,46 +145,23 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     if cmd.mask_source not in MASK_SOURCES:
         raise InputError(f"mask_source: expected {', '.join(MASK_SOURCES)}, got {cmd.mask_source!r}")
     method = load_method(cmd.method, "image")
-    from recon.train import resolve_device
-
-    rec = method.load(cmd.checkpoint, resolve_device(cmd.device))
-    out = prepare_output_folder(cmd.output_dir)
-    eval_cfg = EvalConfig()
-    gts: dict = {}
-    rows, inference = [], None
+    if not isinstance(cmd.workers, int) or cmd.workers < 1:
+        raise InputError(f"workers: expected at least 1, got {cmd.workers!r}")
+    cmd.executor.validate()
+    rec = _loaded_model(cmd.method, cmd.checkpoint, cmd.device)  # refuses a bad checkpoint before any work
+    prepare_output_folder(cmd.output_dir)
     from tqdm import tqdm
 
-    for k, it in enumerate(tqdm(items, desc="digitizing", unit="image")):
-        cam = load_camera(it["camera"])
-        depth = photo_depth(it)  # a perspective (photo-like) view: the subject's depth, for weak perspective
-        plain = cmd.mask_source == "gt" and cmd.mask_offset_px == 0
-        t_mask = time.perf_counter()  # GrabCut's seconds are not in the digitize record's: the mask is passed in
-        mask, mask_iou = (it["mask"], 1.0) if plain else bench_mask(it, cmd.mask_source, cmd.mask_offset_px)
-        t_mask = time.perf_counter() - t_mask
-        modes = [False] + ([True] if k < cmd.dense_images else [])
-        for dense in modes:
-            result = rec.digitize(it["image"], mask, cam,
-                                  extract=ExtractConfig(resolution=cmd.resolution, dense=dense,
-                                                        interpolation=cmd.interpolation), post=cmd.post, colors=False,
-                                  subject_depth_m=depth, **cmd.surface.as_kwargs())
-            mesh, record = result.mesh, result.record
-            if it["scan"] not in gts:
-                gts[it["scan"]] = read_mesh(it["gt"])
-            m = evaluate_meshes(mesh, gts[it["scan"]], eval_cfg)
-            if cmd.keep_meshes and not dense:
-                (out / "meshes").mkdir(exist_ok=True)
-                write_mesh(mesh, out / "meshes" / f"{it['scan']}_{it['view']}.ply", force=cmd.force)
-            inference = record["inference"]  # one setting for every image
-            rows.append({
-                "scan": it["scan"], "view": it["view"], "pose": it["pose"], "mode": "dense" if dense else "adaptive",
-                "seconds": record["seconds"]["total"], "seconds_by_stage": record["seconds"],
-                "evaluations": record["extraction"]["evaluations"],
-                "chamfer_cm": m.chamfer_cm, "p2s_cm": m.p2s_cm, "normal": m.normal,
-                "normal_angle_deg": m.normal_angle_deg, "iou": m.iou,
-                "fscore": {str(t): v for t, v in m.fscore.items()},
-                "watertight": record["watertight"], "faces": record["faces"],
-                "fill": record["fill"], "mask_iou": mask_iou, "mask_seconds": t_mask,
-            })
+    bar = tqdm(total=len(items), desc="digitizing", unit="image")
+    results: list = []
+    try:
+        run_jobs(bench_item, [(cmd, k, it) for k, it in enumerate(items)], workers=cmd.workers,
+                 executor=cmd.executor, memory_gb=2.0, on_result=lambda r: (results.append(r), bar.update(1)))
+    finally:
+        bar.close()
+    results.sort(key=lambda r: r[0])  # the items' order, whatever order they finished in
+    rows = [row for _, item_rows, _ in results for row in item_rows]
+    inference = results[-1][2] if results else None  # one setting for every image
     ada = [r for r in rows if r["mode"] == "adaptive"]
     den = [r for r in rows if r["mode"] == "dense"]
 
@@ -230,6 +210,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "mask_offset_px": cmd.mask_offset_px,
         "image_resolution": cmd.image_resolution,
         "machine": {"cpu": platform.processor() or platform.machine(), "device": cmd.device},
+        "workers": cmd.workers, "backend": cmd.executor.backend,
         "summary": summary,
         "rows": rows,
     }
@@ -247,6 +228,72 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
               f"{s['dense']['speedup_median']:.1f}x slower than adaptive on the same images")
     print(f"wrote {json_path} and {chart_path}")
     return 0
+
+
+@functools.lru_cache(maxsize=2)
+def _loaded_model(method: str, checkpoint: Optional[Path], device: str):
+    """The method's model, loaded once per process (a worker digitizes many views)."""
+    from recon.methods import load_method
+    from recon.train import resolve_device
+
+    return load_method(method, "image").load(checkpoint, resolve_device(device))
+
+
+@functools.lru_cache(maxsize=4)
+def _gt_mesh(path: str):
+    from recon.io import read_mesh
+
+    return read_mesh(path)
+
+
+def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[dict], dict]:
+    """Digitize held-out view ``it`` (the ``k``-th item) and score it against its scan:
+    ``(k, rows, inference settings)``, one row per extraction mode. Runs in a worker."""
+    from recon.camera import load_camera
+    from recon.extract import ExtractConfig
+    from recon.io import write_mesh
+
+    from .metrics import EvalConfig, evaluate_meshes
+
+    rec = _loaded_model(cmd.method, cmd.checkpoint, cmd.device)
+    cam = load_camera(it["camera"])
+    depth = photo_depth(it)  # a perspective (photo-like) view: the subject's depth, for weak perspective
+    plain = cmd.mask_source == "gt" and cmd.mask_offset_px == 0
+    t_mask = time.perf_counter()  # GrabCut's seconds are not in the digitize record's: the mask is passed in
+    mask, mask_iou = (it["mask"], 1.0) if plain else bench_mask(it, cmd.mask_source, cmd.mask_offset_px)
+    t_mask = time.perf_counter() - t_mask
+    rows, inference = [], None
+    for dense in [False] + ([True] if k < cmd.dense_images else []):
+        result = rec.digitize(it["image"], mask, cam,
+                              extract=ExtractConfig(resolution=cmd.resolution, dense=dense,
+                                                    interpolation=cmd.interpolation), post=cmd.post, colors=False,
+                              subject_depth_m=depth, **cmd.surface.as_kwargs())
+        mesh, record = result.mesh, result.record
+        m = evaluate_meshes(mesh, _gt_mesh(str(it["gt"])), EvalConfig())
+        if cmd.keep_meshes and not dense:
+            (Path(cmd.output_dir) / "meshes").mkdir(exist_ok=True)
+            write_mesh(mesh, Path(cmd.output_dir) / "meshes" / f"{it['scan']}_{it['view']}.ply", force=cmd.force)
+        inference = record["inference"]
+        rows.append({
+            "scan": it["scan"], "view": it["view"], "pose": it["pose"], "mode": "dense" if dense else "adaptive",
+            "seconds": record["seconds"]["total"], "seconds_by_stage": record["seconds"],
+            "evaluations": record["extraction"]["evaluations"],
+            "chamfer_cm": m.chamfer_cm, "p2s_cm": m.p2s_cm, "normal": m.normal,
+            "normal_angle_deg": m.normal_angle_deg, "iou": m.iou,
+            "fscore": {str(t): v for t, v in m.fscore.items()},
+            "watertight": record["watertight"], "faces": record["faces"],
+            "fill": record["fill"], "mask_iou": mask_iou, "mask_seconds": t_mask,
+            "components_removed": _components_removed(record),
+        })
+    return k, rows, inference
+
+
+def _components_removed(record: dict) -> int | None:
+    """How many connected components post-processing dropped (None: the step did not run)."""
+    for step in record.get("post", {}).get("steps", []):
+        if step.get("name") == "remove_small_components":
+            return int(step.get("details", {}).get("components_removed", 0))
+    return None
 
 
 def _chart(rows: list[dict], path: Path) -> None:

@@ -20,8 +20,7 @@ __all__ = ["VideoCalibrateCommand", "VideoMeshCommand"]
 
 @dataclass
 class VideoCalibrateCommand:
-    """Choose a Neural Body model's surface level (a density, or an SDF model's distance) by the silhouette IoU of
-    its meshes in the training views."""
+    """Choose a Neural Body model's surface level (density or distance) by its meshes' silhouette IoU in the training views."""
 
     checkpoint: Path = field(metadata={"help": "model.safetensors from recon video train", "positional": True})
     output: Path = field(metadata={"help": "the calibrated model file", "aliases": ("-o",)})

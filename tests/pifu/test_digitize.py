@@ -288,6 +288,19 @@ def test_bench_digitize_end_to_end(tiny_set, tmp_path):
     by_view = record["summary"]["chamfer_cm_by_view"]
     assert len(by_view) == 2 and sorted(v["mean"] for v in by_view.values()) == pytest.approx(sorted(chamfers))
     assert (tmp_path / "bench" / "bench_digitize.png").stat().st_size > 0
+    assert all(isinstance(r["components_removed"], int) for r in record["rows"])  # keep_largest ran
+    # two worker processes: the same rows in the same order, only the seconds differ
+    par = BenchDigitizeConfig(views=tiny_set, output_dir=tmp_path / "par", resolution=64, image_resolution=128,
+                              scans=1, views_per_scan=2, dense_images=1, workers=2)
+    assert run_bench_digitize(par) == 0
+    again = json.loads((tmp_path / "par" / "bench_digitize.json").read_text())
+    def untimed(value):
+        if isinstance(value, dict):
+            return {k: untimed(v) for k, v in value.items() if k not in ("seconds", "seconds_by_stage", "mask_seconds")}
+        return value
+
+    assert [untimed(r) for r in again["rows"]] == [untimed(r) for r in record["rows"]]
+    assert again["workers"] == 2 and again["backend"] == "local"
     with pytest.raises(InputError, match="expected 5 scans"):
         run_bench_digitize(BenchDigitizeConfig(views=tiny_set, output_dir=tmp_path / "b2", image_resolution=128, scans=5))
 
