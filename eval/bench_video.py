@@ -16,6 +16,7 @@ and inside the body's box). Writes ``bench_video.json``.
 
 from __future__ import annotations
 
+import functools
 import statistics
 import time
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ import torch
 
 from recon.errors import InputError
 from recon.field import Bounds, Field, FieldKind
+from recon.parallel import ExecutorConfig, run_jobs
 
 __all__ = ["BenchVideoConfig", "run_bench_video", "VisualHullField", "naked_body_mesh"]
 
@@ -72,25 +74,77 @@ class BenchVideoConfig:
     samples: int = field(default=64, metadata={"help": "samples per ray when rendering held-out cameras"})
     output_dir: Path = field(default=Path("out/bench_video"), metadata={"help": "folder for bench_video.json"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+    workers: int = field(default=1, metadata={"help": "frames scored at once (each worker loads the model)"})
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig, metadata={"group": "execution"})
+
+
+@functools.lru_cache(maxsize=1)
+def _loaded(method: str, checkpoint: Path, video: Optional[Path]):
+    """``(model, video)``, loaded once per process (a worker scores many frames)."""
+    from recon.methods import load_method
+    from recon.video_set import read_trained_video
+
+    rec = load_method(method, "video").load(checkpoint)
+    return rec, read_trained_video(rec.info, video, all_cameras=True)
+
+
+def bench_video_frame(cmd: BenchVideoConfig, f: int, held_out: list[int]) -> dict:
+    """One frame's row: the method's mesh and the baselines against the GT scan, and the
+    held-out renders' scores. Runs in a worker."""
+    from recon.extract import ExtractConfig
+    from recon.io import read_mesh
+    from recon.pipeline import field_to_mesh
+    from recon.post import PostConfig
+
+    from .image_scores import image_scores
+    from .metrics import EvalConfig, evaluate_meshes
+
+    rec, video = _loaded(cmd.method, cmd.checkpoint, cmd.video)
+    train_views = list(rec.info.get("video_views", range(len(video.cameras))))
+    post = PostConfig(keep_largest=True)
+    gt = read_mesh(video.root / "scans" / f"{video.number(f)}.ply")
+    verts = video.vertices(f)
+    lo, hi = verts.min(0) - 0.15, verts.max(0) + 0.15
+    meshes, seconds = {}, {}
+    t0 = time.perf_counter()
+    meshes["method"] = field_to_mesh(rec.field(video, f), ExtractConfig(resolution=cmd.resolution, progress=False),
+                                     post, colors=False).mesh
+    seconds["method"] = time.perf_counter() - t0
+    meshes["naked body"] = naked_body_mesh(verts)
+    resolution = int(np.ceil((hi - lo).max() / cmd.hull_voxel_m)) + 1
+    for name, views in ((f"visual hull ({len(train_views)} views)", train_views),
+                        (f"visual hull ({len(video.cameras)} views)", list(range(len(video.cameras))))):
+        t0 = time.perf_counter()
+        hull = VisualHullField([video.cameras[v] for v in views], [video.mask(f, v) for v in views],
+                               Bounds(tuple(lo), tuple(hi)))
+        meshes[name] = field_to_mesh(hull, ExtractConfig(resolution=resolution, progress=False), post,
+                                     colors=False).mesh
+        seconds[name] = time.perf_counter() - t0
+    row = {"frame": f, "meshes": {}}
+    for name, mesh in meshes.items():
+        m = evaluate_meshes(mesh, gt, EvalConfig())
+        row["meshes"][name] = {"chamfer_cm": m.chamfer_cm, "p2s_cm": m.p2s_cm, "normal": m.normal,
+                               "fscore": {str(t): v for t, v in m.fscore.items()}, "seconds": seconds.get(name)}
+    row["held_out_views"] = []
+    for v in held_out:
+        r = rec.render(video, f, v, samples=cmd.samples)
+        truth = video.image(f, v) * video.mask(f, v)[..., None]
+        row["held_out_views"].append({"view": v, **image_scores(r["rgb"], truth, r["box"])})
+    return row
 
 
 def run_bench_video(cmd: BenchVideoConfig) -> int:
-    from recon.extract import ExtractConfig
-    from recon.io import check_output_files, prepare_output_folder, read_mesh, write_json
-    from recon.methods import load_method
-    from recon.pipeline import field_to_mesh
-    from recon.post import PostConfig
-    from recon.video_set import read_trained_video
+    from recon.io import check_output_files, prepare_output_folder, write_json
 
-    from .image_scores import image_scores
-    from .metrics import DEFINITION_VERSION, EvalConfig, evaluate_meshes
+    from .metrics import DEFINITION_VERSION
 
     if not cmd.hull_voxel_m > 0:
         raise InputError(f"hull_voxel_m: expected a positive spacing in metres, got {cmd.hull_voxel_m}")
     [json_path] = check_output_files(cmd.output_dir, ["bench_video.json"], force=cmd.force)
-    method = load_method(cmd.method, "video")
-    rec = method.load(cmd.checkpoint)
-    video = read_trained_video(rec.info, cmd.video, all_cameras=True)
+    if not isinstance(cmd.workers, int) or cmd.workers < 1:
+        raise InputError(f"workers: expected at least 1, got {cmd.workers!r}")
+    cmd.executor.validate()
+    rec, video = _loaded(cmd.method, cmd.checkpoint, cmd.video)
     root = video.root
     train_views = list(rec.info.get("video_views", range(len(video.cameras))))
     held_out = [v for v in range(len(video.cameras)) if v not in train_views]
@@ -101,43 +155,16 @@ def run_bench_video(cmd: BenchVideoConfig) -> int:
                              f"trained on; 0..{len(video.cameras) - 1}), got {bad}")
         held_out = list(cmd.views)
     frames = list(cmd.frames) or video.frames
-    metrics = EvalConfig()
-    post = PostConfig(keep_largest=True)
-    rows = []
     for f in frames:
         gt_path = root / "scans" / f"{video.number(f)}.ply"
         if not gt_path.is_file():
             raise InputError(f"scan {gt_path}: no GT scan for frame {f} (expected a clip from recon synth video)")
-        gt = read_mesh(gt_path)
-        verts = video.vertices(f)
-        lo, hi = verts.min(0) - 0.15, verts.max(0) + 0.15
-        meshes, seconds = {}, {}
-        t0 = time.perf_counter()
-        meshes["method"] = field_to_mesh(rec.field(video, f), ExtractConfig(resolution=cmd.resolution, progress=False),
-                                         post, colors=False).mesh
-        seconds["method"] = time.perf_counter() - t0
-        meshes["naked body"] = naked_body_mesh(verts)
-        resolution = int(np.ceil((hi - lo).max() / cmd.hull_voxel_m)) + 1
-        for name, views in ((f"visual hull ({len(train_views)} views)", train_views),
-                            (f"visual hull ({len(video.cameras)} views)", list(range(len(video.cameras))))):
-            t0 = time.perf_counter()
-            hull = VisualHullField([video.cameras[v] for v in views], [video.mask(f, v) for v in views],
-                                   Bounds(tuple(lo), tuple(hi)))
-            meshes[name] = field_to_mesh(hull, ExtractConfig(resolution=resolution, progress=False), post,
-                                         colors=False).mesh
-            seconds[name] = time.perf_counter() - t0
-        row = {"frame": f, "meshes": {}}
-        for name, mesh in meshes.items():
-            m = evaluate_meshes(mesh, gt, metrics)
-            row["meshes"][name] = {"chamfer_cm": m.chamfer_cm, "p2s_cm": m.p2s_cm, "normal": m.normal,
-                                   "fscore": {str(t): v for t, v in m.fscore.items()}, "seconds": seconds.get(name)}
-        row["held_out_views"] = []
-        for v in held_out:
-            r = rec.render(video, f, v, samples=cmd.samples)
-            truth = video.image(f, v) * video.mask(f, v)[..., None]
-            row["held_out_views"].append({"view": v, **image_scores(r["rgb"], truth, r["box"])})
-        rows.append(row)
-        print(f"frame {f}: " + ", ".join(f"{k} {v['chamfer_cm']:.2f} cm" for k, v in row["meshes"].items()))
+    rows: list = []
+    run_jobs(bench_video_frame, [(cmd, f, held_out) for f in frames], workers=cmd.workers, executor=cmd.executor,
+             memory_gb=2.0, on_result=lambda row: (rows.append(row), print(
+                 f"frame {row['frame']}: " + ", ".join(f"{k} {v['chamfer_cm']:.2f} cm" for k, v in row["meshes"].items()),
+                 flush=True)))
+    rows.sort(key=lambda r: frames.index(r["frame"]))  # the frames' order, whatever order they finished in
     names = list(rows[0]["meshes"])
     summary = {name: {"chamfer_cm": statistics.mean(r["meshes"][name]["chamfer_cm"] for r in rows),
                       "p2s_cm": statistics.mean(r["meshes"][name]["p2s_cm"] for r in rows)} for name in names}

@@ -24,9 +24,13 @@ __all__ = ["ExtractCommand", "DigitizeCommand", "SurfaceOverrides", "IMAGE_SUFFI
 
 def _print_written(path: Path, record: dict) -> None:
     s = record["extraction"]
-    print(f"wrote {path}: {record['vertices']} vertices, {record['faces']} faces, watertight={record['watertight']}; "
-          f"{s['mode']} {s['resolution']}: {s['evaluations']} evaluations ({100 * s['evaluated_fraction']:.2f}% of "
-          f"dense); {record['seconds']['total']:.2f} s")
+    dropped = next((step["details"] for step in record.get("post", {}).get("steps", [])
+                    if step["name"] == "remove_small_components"), {})
+    speck = (f"; dropped {dropped['components_removed']} small components ({dropped['faces_removed']} faces)"
+             if dropped.get("components_removed") else "")
+    print(f"wrote {path}: {record['vertices']} vertices, {record['faces']} faces, watertight={record['watertight']}"
+          f"{speck}; {s['mode']} {s['resolution']}: {s['evaluations']} evaluations ({100 * s['evaluated_fraction']:.2f}% "
+          f"of dense); {record['seconds']['total']:.2f} s")
 
 
 @dataclass

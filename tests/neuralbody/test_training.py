@@ -88,6 +88,14 @@ def test_the_calibrated_model_meshes_a_frame_in_the_world_through_the_pipeline(t
     assert set(meshes) == {"method", "naked body", "visual hull (4 views)"} and bench["held_out_views"] == []
     assert all(np.isfinite(m["chamfer_cm"]) for m in meshes.values())
     assert meshes["naked body"]["p2s_cm"] < meshes["visual hull (4 views)"]["p2s_cm"]  # the body lies inside its clothes
+    # two frames on two workers: the rows of one after the other, in frame order
+    for name, workers in (("b1", "1"), ("b2", "2")):
+        assert main(["bench", "video", str(tmp_path / "cal.safetensors"), "--frames", "1", "0", "--resolution", "32",
+                     "--hull-voxel-m", "0.03", "--workers", workers, "--output-dir", str(tmp_path / name)]) == 0
+    rows = [[{k: {n: {m: v for m, v in s.items() if m != "seconds"} for n, s in r["meshes"].items()} if k == "meshes"
+              else r[k] for k in r} for r in json.loads((tmp_path / b / "bench_video.json").read_text())["rows"]]
+            for b in ("b1", "b2")]
+    assert rows[0] == rows[1] and [r["frame"] for r in rows[1]] == [1, 0]
 
 
 def test_rendering_a_view_matches_its_masked_image(tiny_video, tiny_run, tmp_path):
