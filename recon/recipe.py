@@ -15,9 +15,10 @@ Words may name ``{work}`` (the work folder), ``{data}`` (``--data``, default
 ``{work}``) and ``{step}`` (this step's folder). Every step is a complete command that
 can be copied and run by hand (``--dry-run`` prints them). A run can stop and start
 again: a finished step (its folder holds ``.recipe_done.json`` with the same command)
-is skipped, and a ``train`` step whose run folder holds a checkpoint is continued with
-``--resume``. ``--data DIR`` skips the ``data`` steps (the data is there already), and
-``--steps N`` caps every training step at N steps, for a smoke run (recorded as such).
+is skipped, a ``train`` step whose run folder holds a checkpoint is continued with
+``--resume``, and one stopped before its first checkpoint starts over (``--force``).
+``--data DIR`` skips the ``data`` steps (the data is there already), and ``--steps N``
+caps every training step at N steps, for a smoke run (recorded as such).
 Each step runs in its own interpreter, so code that changes on disk during a long
 recipe is picked up by the next step.
 """
@@ -183,6 +184,10 @@ class RecipeCommand:
             if s.kind == "train" and (step_dir / "checkpoint.pt").is_file():
                 words = [*words, "--resume"]
                 line += " --resume"
+            elif s.kind == "train" and (step_dir / "train_config.json").is_file():
+                # stopped before its first checkpoint: nothing to continue, so it starts over
+                words = [*words, "--force"]
+                line += " --force"
             print(f"[{recipe.name}] {s.name}: {line}", flush=True)
             if self.dry_run:
                 continue

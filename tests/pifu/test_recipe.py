@@ -55,6 +55,11 @@ def test_first_stage_runs_a_few_steps_and_finished_steps_are_skipped(tiny_set, t
     (run / ".recipe_done.json").unlink()
     assert main(args) == 0
     assert "--resume" in capsys.readouterr().out and (run / ".recipe_done.json").is_file()
+    # one stopped before its first checkpoint has nothing to continue: it starts over
+    (run / ".recipe_done.json").unlink()
+    (run / "checkpoint.pt").unlink()
+    assert main(args) == 0
+    assert "--force" in capsys.readouterr().out and (run / "checkpoint.pt").is_file()
     assert main(["recipe", "pifu-small", "-o", str(work), "--only", "stage9"]) == 2
     assert "not steps of pifu-small" in capsys.readouterr().err
 
