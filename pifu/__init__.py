@@ -11,6 +11,9 @@ The public surface, the same as every method package's (:mod:`recon.methods`):
 * :func:`load` → :class:`~pifu.digitize.Reconstructor`, whose ``field(image, ...)`` is a
   :class:`recon.pipeline.MethodField` and ``digitize(image, ...)`` a mesh.
 
+PIFuHD's parts grow beside it: :mod:`pifu.normals` (front/back normal nets) with
+:mod:`pifu.normals_training` (``recon train normals``).
+
 Heavy modules (torch) load on first use, so importing configs stays cheap.
 """
 

@@ -39,7 +39,7 @@ from recon.single_image_set import SetView, list_views
 from .frame import ViewFrame
 from .image import crop_square, subject_box, to_network_input
 
-__all__ = ["SamplingConfig", "AugmentConfig", "occupancy_samples", "hull_samples", "depth_maps",
+__all__ = ["SamplingConfig", "AugmentConfig", "occupancy_samples", "hull_samples", "depth_maps", "front_back_maps",
            "SingleImageDataset"]
 
 
@@ -184,12 +184,14 @@ def _in_silhouette(points: np.ndarray, silhouette: np.ndarray) -> np.ndarray:
     return ok
 
 
-def depth_maps(query: MeshQuery, frame: ViewFrame, size: int) -> np.ndarray:
-    """The true front and back depth maps (2, size, size) float32 of a scan seen in
-    ``frame``: the normalised z of the first and of the last surface along the ray
-    through each pixel centre of a ``size``² grid over the frame's image (so also a
-    cropped or mirrored one), NaN where the ray misses the scan inside the view cube.
-    ``query``: the scan (world metres)."""
+def front_back_maps(query: MeshQuery, frame: ViewFrame, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(depth (2, size, size), normals (6, size, size))`` float32 of a scan seen in
+    ``frame``, along the ray through each pixel centre of a ``size``² grid over the
+    frame's image (so also a cropped or mirrored one): the normalised z of the first
+    and of the last surface, and their outward unit normals in the image's frame (x
+    right, y down, z away from the viewer; x negated in a mirrored image), front xyz
+    then back xyz. Where the ray misses the scan inside the view cube, depths are NaN
+    and normals 0. ``query``: the scan (world metres)."""
     c = (np.arange(size) + 0.5) * (2.0 / size) - 1
     yy, xx = np.meshgrid(c, c, indexing="ij")
     grid = np.stack([xx.ravel(), yy.ravel(), np.full(xx.size, -1.0)], 1)
@@ -199,12 +201,25 @@ def depth_maps(query: MeshQuery, frame: ViewFrame, size: int) -> np.ndarray:
     forward = frame.R[2] / np.linalg.norm(frame.R[2])  # the camera's z axis in the world
     length = 2.0 * frame.metres_per_unit  # the view cube's depth (m)
     directions = np.concatenate([np.broadcast_to(forward, start.shape), np.broadcast_to(-forward, end.shape)])
-    t = query.cast_rays(np.concatenate([start, end]), directions).t.astype(np.float64).reshape(2, -1)
+    hits = query.cast_rays(np.concatenate([start, end]), directions)
+    t = hits.t.astype(np.float64).reshape(2, -1)
     hit = t[0] <= length
-    out = np.full((2, size * size), np.nan)
-    out[0, hit] = -1 + t[0, hit] / frame.metres_per_unit
-    out[1, hit] = 1 - t[1, hit] / frame.metres_per_unit
-    return out.reshape(2, size, size).astype(np.float32)
+    depth = np.full((2, size * size), np.nan)
+    depth[0, hit] = -1 + t[0, hit] / frame.metres_per_unit
+    depth[1, hit] = 1 - t[1, hit] / frame.metres_per_unit
+    n = hits.normal.astype(np.float64).reshape(2, -1, 3) @ frame.R.T  # world → camera axes
+    if frame.mirror:
+        n[..., 0] *= -1
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    n[:, ~hit] = 0.0
+    normals = n.transpose(0, 2, 1).reshape(6, size, size)
+    return depth.reshape(2, size, size).astype(np.float32), normals.astype(np.float32)
+
+
+def depth_maps(query: MeshQuery, frame: ViewFrame, size: int) -> np.ndarray:
+    """The true front and back depth maps (2, size, size) float32 of a scan seen in
+    ``frame`` (:func:`front_back_maps`), NaN where the ray misses the scan."""
+    return front_back_maps(query, frame, size)[0]
 
 
 def _scan_for_sampling(scan_dir: Path, seed: int, stream: int | None = None):
@@ -286,22 +301,27 @@ class SingleImageDataset:
     ``points`` (N, 3) float32 normalised view coordinates, ``labels`` (N,) float32,
     ``metres_per_unit`` (the item's normalised unit in metres), ``frame`` (the
     :class:`ViewFrame`, for tests and visualisation) and, with ``depth_map_size``,
-    ``depth`` (2, D, D) float32, the true front/back depth maps (NaN off the scan)."""
+    ``depth`` (2, D, D) float32, the true front/back depth maps (NaN off the scan);
+    with ``normal_map_size``, ``normals`` (6, D, D) float32, the true front/back
+    normals (:func:`front_back_maps`) and ``mask`` (S, S) bool, the true silhouette.
+    With ``sampling=None`` an item has no points (an image-to-image task)."""
 
-    def __init__(self, root: Path, image_size: int, margin: float, sampling: SamplingConfig,
+    def __init__(self, root: Path, image_size: int, margin: float, sampling: SamplingConfig | None,
                  augment: AugmentConfig | None = None, *, scans: list[str] | None = None, seed: int = 0,
-                 preload: bool = True, depth_map_size: int = 0) -> None:
-        sampling.validate()
+                 preload: bool = True, depth_map_size: int = 0, normal_map_size: int = 0) -> None:
+        if sampling is not None:
+            sampling.validate()
         self.views = list_views(root, image_size, scans)
         self.image_size, self.margin = int(image_size), float(margin)
         self.sampling, self.augment = sampling, augment or AugmentConfig.none()
         self.seed, self.epoch = int(seed), 0
         self.depth_map_size = int(depth_map_size)
+        self.normal_map_size = int(normal_map_size)
         self._queries: dict[Path, MeshQuery] = {}
         self._samples: dict[Path, dict] = {}
         self._hull: dict[Path, dict] = {}
         self._images: dict[int, tuple] = {}
-        if preload:
+        if preload and sampling is not None:
             for rec in self.views:
                 self.samples(rec.scan_dir)
                 if sampling.hull_fraction > 0:
@@ -381,16 +401,17 @@ class SingleImageDataset:
             rgb, m_in, m = rgb[:, ::-1], m_in[:, ::-1], m[:, ::-1]
             frame = frame.flipped()
         scan_dir = self.views[i].scan_dir
-        points, labels = self._points(scan_dir, frame, m, rng)
-        item = {
-            "image": to_network_input(np.clip(rgb, 0, 1), m_in),
-            "points": torch.from_numpy(points.astype(np.float32)),
-            "labels": torch.from_numpy(labels.astype(np.float32)),
-            "metres_per_unit": frame.metres_per_unit,
-            "frame": frame,
-        }
+        item = {"image": to_network_input(np.clip(rgb, 0, 1), m_in), "metres_per_unit": frame.metres_per_unit,
+                "frame": frame}
+        if self.sampling is not None:
+            points, labels = self._points(scan_dir, frame, m, rng)
+            item["points"] = torch.from_numpy(points.astype(np.float32))
+            item["labels"] = torch.from_numpy(labels.astype(np.float32))
         if self.depth_map_size:
             item["depth"] = torch.from_numpy(depth_maps(self.query(scan_dir), frame, self.depth_map_size))
+        if self.normal_map_size:
+            item["normals"] = torch.from_numpy(front_back_maps(self.query(scan_dir), frame, self.normal_map_size)[1])
+            item["mask"] = torch.from_numpy(np.ascontiguousarray(m))
         return item
 
     def _points(self, scan_dir: Path, frame: ViewFrame, silhouette: np.ndarray, rng: np.random.Generator):

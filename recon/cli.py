@@ -44,13 +44,15 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
                   "Generate a synthetic multi-view video of a clothed subject in the ZJU-MoCap layout, resumable."),
     }),
     "train": ("Train a method's model.", {
-        name: (entry.train_command, entry.train_summary) for name, entry in METHODS.items()
+        **{name: (entry.train_command, entry.train_summary) for name, entry in METHODS.items()},
+        "normals": ("pifu.normals_training:NormalTrainConfig",
+                    "Train a front/back normal net (PIFuHD's) on a single-image set."),
     }),
     "video": ("Reconstruct a person from a multi-view video (Neural Body).", {
         "train": (METHODS["neuralbody"].train_command, METHODS["neuralbody"].train_summary),
         "calibrate": ("neuralbody.commands:VideoCalibrateCommand",
-                      "Choose a Neural Body model's density level by the silhouette IoU of its meshes in the training "
-                      "views."),
+                      "Choose a Neural Body model's surface level (density or distance) by its meshes' silhouette IoU "
+                      "in the training views."),
         "mesh": ("neuralbody.commands:VideoMeshCommand",
                  "Mesh frames of a video with a trained (calibrated) Neural Body model: one watertight mesh per frame."),
         "render": ("eval.commands:VideoRenderCommand",
