@@ -13,6 +13,7 @@ from recon.parallel import ExecutorConfig
 
 from .bench_compare import BenchCompareConfig
 from .bench_digitize import BenchDigitizeConfig
+from .bench_normals import BenchNormalsConfig
 from .bench_eval import BenchEvalConfig
 from .bench_video import BenchVideoConfig
 from .bench_video_curve import BenchVideoCurveConfig
@@ -219,6 +220,16 @@ class BenchSynthCommand:
         from .bench_synth import run_bench_synth
 
         return run_bench_synth(self)
+
+@dataclass
+class BenchNormalsCommand(BenchNormalsConfig):
+    """Benchmark a front/back normal net on held-out views: mean angular error of each map (JSON)."""
+
+    def main(self) -> int:
+        from .bench_normals import run_bench_normals
+
+        return run_bench_normals(self)
+
 
 @dataclass
 class BenchDigitizeCommand(BenchDigitizeConfig):

@@ -371,7 +371,7 @@ class SingleImageDataset:
         aug = self.augment
         rgb8, mask, cam = self._base(i)
         rgb = rgb8.astype(np.float32) / 255.0
-        frame = ViewFrame.from_camera(cam)
+        frame = ViewFrame.from_camera(cam, self.views[i].subject_depth_m)  # photo-like views: weak perspective
         x0, y0, side = subject_box(mask, self.margin)
         zoom = rng.uniform(*aug.scale_range)
         side_z = side / zoom

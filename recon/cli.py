@@ -73,6 +73,8 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         "digitize": ("eval.commands:BenchDigitizeCommand",
                      "Benchmark single-image digitization on held-out synthetic views: Chamfer/P2S/Normal and seconds "
                      "(JSON + chart)."),
+        "normals": ("eval.commands:BenchNormalsCommand",
+                    "Benchmark a front/back normal net on held-out views: mean angular error of each map (JSON)."),
         "video": ("eval.commands:BenchVideoCommand",
                   "Benchmark a video model's meshes and held-out renderings against GT, with the body and visual-hull "
                   "baselines (JSON)."),

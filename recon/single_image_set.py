@@ -74,6 +74,16 @@ class SetView:
 
         return load_camera(self.camera)
 
+    @property
+    def subject_depth_m(self) -> float | None:
+        """A photo-like (perspective) view's subject depth (m), recorded in its
+        ``view.json`` for weak perspective; None for the other views."""
+        import json
+
+        path = self.view_dir / "view.json"
+        photo = json.loads(path.read_text(encoding="utf-8")).get("photo") if path.is_file() else None
+        return float(photo["subject_depth_m"]) if photo else None
+
 
 def view_resolutions(view_dir: Path) -> list[int]:
     """The sizes R a view was rendered at (its ``rgb_<R>.png`` files), ascending."""

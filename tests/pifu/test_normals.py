@@ -97,6 +97,12 @@ def test_a_tiny_run_learns_the_normals_and_saves_a_model(tiny_set, tmp_path):
     assert vals[-1]["front_angle_deg"] < vals[0]["front_angle_deg"] and scores["back_angle_deg"] < 60
     net, info = load_normal_net(run / "model.safetensors")
     assert info["step"] == 30 and info["image_size"] == 64 and net.cfg.name == "small"
+    # the benchmark scores the same views the validation saw, by the same measure
+    assert main(["bench", "normals", str(run / "model.safetensors"), "--views", str(tiny_set), "--output-dir",
+                 str(tmp_path / "bench")]) == 0
+    bench = json.loads((tmp_path / "bench" / "bench_normals.json").read_text())
+    assert bench["summary"]["images"] == 4 and len(bench["rows"]) == 4
+    assert bench["summary"]["front_angle_deg"]["mean"] == pytest.approx(scores["front_angle_deg"], rel=1e-4)
     (tmp_path / "bad.safetensors").write_bytes(b"not a model")
     with pytest.raises(InputError, match="not a readable safetensors file"):
         load_normal_net(tmp_path / "bad.safetensors")
