@@ -40,8 +40,9 @@ def _flag(name: str) -> str:
 def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, group_title: str | None = None,
                             defaults: dict | None = None) -> None:
     """Add one flag per field of the dataclass ``cls`` (recursing into dataclass fields).
-    A dataclass field's ``metadata["defaults"]`` (field name → value) overrides the
-    nested class's defaults, e.g. a method's own batch size for the shared trainer's."""
+    A dataclass field's defaults are those of its ``default_factory`` instance (e.g.
+    digitization's own post-processing), then its ``metadata["defaults"]`` (field name →
+    value) on top, e.g. a method's own batch size for the shared trainer's."""
     hints = get_type_hints(cls)
     target = parser.add_argument_group(group_title) if group_title else parser
     defaults = defaults or {}
@@ -53,8 +54,14 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, group
             continue
         tp, optional = _unwrap_optional(hints[f.name])
         if dataclasses.is_dataclass(tp):
+            nested = {}
+            if f.default_factory is not dataclasses.MISSING:  # the factory's values, where they differ from the class's
+                made = f.default_factory()
+                plain = {g.name: g.default for g in dataclasses.fields(tp) if g.default is not dataclasses.MISSING}
+                nested = {name: getattr(made, name) for name, value in plain.items() if getattr(made, name) != value}
+            nested.update(f.metadata.get("defaults") or {})
             add_dataclass_arguments(parser, tp, group_title=f.metadata.get("group") or describe(tp) or tp.__name__,
-                                    defaults=f.metadata.get("defaults"))
+                                    defaults=nested)
             continue
         meta = dict(f.metadata)
         help_text = meta.get("help", "")

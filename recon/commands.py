@@ -6,6 +6,7 @@ finds its method through :mod:`recon.methods`, so this module imports no network
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import sys
 from dataclasses import dataclass, field
@@ -164,6 +165,9 @@ class DigitizeCommand:
     device: Literal["auto", "cpu", "cuda"] = field(
         default="auto", metadata={"help": "where the network runs (auto: CUDA when torch sees a GPU)"})
     post: PostConfig = field(default_factory=digitize_post, metadata={"group": "post-processing"})
+    keep_all: bool = field(
+        default=False, metadata={"help": "keep every connected component of the surface (by default the small ones, "
+                                         "specks, are dropped: see docs/PIFU.md)"})
     max_image_pixels: int = field(
         default=MAX_IMAGE_PIXELS, metadata={"help": "refuse image files whose header claims more pixels (before decoding)"})
     workers: int = field(default=1, metadata={"help": "a folder of images: processes (or Ray tasks) digitizing at "
@@ -248,6 +252,9 @@ class DigitizeCommand:
 
         load_method(self.method, "image")  # an unknown method or device is refused before anything else
         resolve_device(self.device)
+        if self.keep_all:
+            self.post = dataclasses.replace(self.post, keep_largest=False, min_component_faces=None,
+                                            min_component_area_fraction=None)
         if not isinstance(self.workers, int) or self.workers < 1:
             raise InputError(f"workers: expected at least 1, got {self.workers}")
         jobs = self.jobs()

@@ -209,6 +209,14 @@ def test_shipped_checkpoint_digitizes_the_shipped_example(tmp_path):
         assert 0 < record["fill"]["filled_rays"] < record["fill"]["mask_rays"]
     m = evaluate_meshes(mesh, read_mesh(EXAMPLE / "scan.ply"), EvalConfig(normal=False, iou=False, samples=20_000))
     assert m.chamfer_cm < CHAMFER_BOUND_CM, m.chamfer_cm
+    # small components are dropped by default, and --keep-all keeps every one
+    assert "remove_small_components" in [step["name"] for step in record["post"]["steps"]]
+    assert main(["digitize", str(EXAMPLE / "rgb.png"), "--mask", str(EXAMPLE / "mask.png"), "--camera",
+                 str(EXAMPLE / "camera.json"), "-o", str(tmp_path / "all.ply"), "--resolution", "128", "--keep-all",
+                 "--stats", str(tmp_path / "all.json")]) == 0
+    kept = json.loads((tmp_path / "all.json").read_text())
+    assert "remove_small_components" not in [step["name"] for step in kept["post"]["steps"]]
+    assert kept["faces"] >= record["faces"]
 
 
 #: The shipped model (stage 8: level 0.65, depth margin 5 cm, silhouette fill 0.9, fill

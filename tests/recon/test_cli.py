@@ -68,6 +68,21 @@ def test_a_nested_config_takes_the_defaults_its_field_names():
     assert parse(Outer, []).inner == Inner(batch_size=1) and parse(Plain, []).inner == Inner(batch_size=4)
     assert parse(Outer, ["--batch-size", "3"]).inner.batch_size == 3
 
+    # a default_factory's own values are the flags' defaults (digitize keeps only the largest component)
+    @dataclass
+    class Made:
+        inner: Inner = field(default_factory=lambda: Inner(seed=7), metadata={"defaults": {"batch_size": 2}})
+
+    assert parse(Made, []).inner == Inner(batch_size=2, seed=7) and parse(Made, ["--seed", "1"]).inner.seed == 1
+    from recon.cli import build_parser
+
+    words = ["digitize", "x.png", "-o", "x.ply"]
+    assert build_parser(words).parse_args(words).command_cls is not None
+    from recon.cliargs import dataclass_from_args as build
+    from recon.commands import DigitizeCommand, digitize_post
+
+    assert build(DigitizeCommand, build_parser(words).parse_args(words)).post == digitize_post()
+
     @dataclass
     class Wrong:
         inner: Inner = field(metadata={"defaults": {"batch": 1}})
