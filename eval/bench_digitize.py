@@ -20,10 +20,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
 
-from recon.commands import SurfaceOverrides, digitize_post
+from recon.commands import SurfaceOverrides
 from recon.errors import InputError
 from recon.parallel import ExecutorConfig, run_jobs
-from recon.post import PostConfig
+from recon.post import PostConfig, digitize_post
 
 #: ``--mask-source`` choices: the GT mask, or the fallback of recon digitize
 MASK_SOURCES = ("gt", "grabcut")

@@ -382,13 +382,15 @@ class Reconstructor:
         """Image file → mesh in the world frame and its record, through the shared
         pipeline (:func:`recon.pipeline.field_to_mesh`). ``extract``: an
         :class:`recon.extract.ExtractConfig` (default: adaptive, 256); ``post``: a
-        :class:`recon.post.PostConfig` (default: keep the largest component)."""
+        :class:`recon.post.PostConfig` (default: :func:`recon.post.digitize_post`, specks dropped)."""
         from recon.extract import ExtractConfig
         from recon.post import PostConfig
 
         source = self.field(image, mask, camera, subject_depth_m=subject_depth_m, subject_size_m=subject_size_m,
                             **overrides)
-        return field_to_mesh(source, extract or ExtractConfig(resolution=256), post or PostConfig(keep_largest=True),
+        from recon.post import digitize_post
+
+        return field_to_mesh(source, extract or ExtractConfig(resolution=256), post or digitize_post(),
                              colors=colors)
 
 

@@ -17,7 +17,7 @@ from .errors import InputError, ReconError
 from .extract import ExtractConfig
 from .image import IMAGE_SUFFIXES, MAX_IMAGE_PIXELS
 from .parallel import ExecutorConfig
-from .post import PostConfig
+from .post import PostConfig, digitize_post
 
 __all__ = ["ExtractCommand", "DigitizeCommand", "SurfaceOverrides", "IMAGE_SUFFIXES"]
 
@@ -107,9 +107,6 @@ class SurfaceOverrides:
                 "silhouette_fill_floor": self.silhouette_fill_floor}
 
 
-def digitize_post() -> PostConfig:
-    """Digitization's default post-processing (``recon digitize``, ``recon bench digitize``)."""
-    return PostConfig(keep_largest=True)
 
 
 @dataclass
@@ -166,8 +163,8 @@ class DigitizeCommand:
         default="auto", metadata={"help": "where the network runs (auto: CUDA when torch sees a GPU)"})
     post: PostConfig = field(default_factory=digitize_post, metadata={"group": "post-processing"})
     keep_all: bool = field(
-        default=False, metadata={"help": "keep every connected component of the surface (by default the small ones, "
-                                         "specks, are dropped: see docs/PIFU.md)"})
+        default=False, metadata={"help": "keep every connected component of the surface (by default those below 0.1%% "
+                                         "of its area, specks, are dropped: docs/PIFU.md)"})
     max_image_pixels: int = field(
         default=MAX_IMAGE_PIXELS, metadata={"help": "refuse image files whose header claims more pixels (before decoding)"})
     workers: int = field(default=1, metadata={"help": "a folder of images: processes (or Ray tasks) digitizing at "

@@ -61,6 +61,8 @@ __all__ = [
     "reorient",
     "compute_normals",
     "postprocess",
+    "digitize_post",
+    "SPECK_AREA_FRACTION",
 ]
 
 SmoothingMethod = Literal["none", "taubin", "hc"]
@@ -1002,3 +1004,17 @@ def postprocess(
         mesh = run(reorient(mesh))
     mesh = run(compute_normals(mesh))
     return mesh, report
+
+
+#: Digitization drops connected components below this share of the mesh's area: specks.
+#: Measured on 40 held-out views (docs/PIFU.md, "Specks"): every component it drops is
+#: under 7.3 cm across and 268 faces; every limb-sized one (15 cm across and more, 1 %
+#: of the area and more) stays, as a detached hand or forearm should.
+SPECK_AREA_FRACTION = 0.001
+
+
+def digitize_post() -> PostConfig:
+    """Single-image digitization's default post-processing (``recon digitize``, ``recon
+    bench digitize``, a method's ``digitize``): specks dropped
+    (:data:`SPECK_AREA_FRACTION`), every larger part kept."""
+    return PostConfig(min_component_area_fraction=SPECK_AREA_FRACTION)

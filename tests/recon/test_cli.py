@@ -79,7 +79,8 @@ def test_a_nested_config_takes_the_defaults_its_field_names():
     words = ["digitize", "x.png", "-o", "x.ply"]
     assert build_parser(words).parse_args(words).command_cls is not None
     from recon.cliargs import dataclass_from_args as build
-    from recon.commands import DigitizeCommand, digitize_post
+    from recon.commands import DigitizeCommand
+    from recon.post import digitize_post
 
     assert build(DigitizeCommand, build_parser(words).parse_args(words)).post == digitize_post()
 
