@@ -126,16 +126,16 @@ class PostConfig:
         "unreferenced vertices (a no-op on a clean marching-cubes mesh).",
     )
     min_component_faces: Optional[int] = _opt(
-        None, "Remove connected components with fewer than this many faces (off by default)."
+        None, "Remove connected components with fewer than this many faces (unset: off)."
     )
     min_component_area_fraction: Optional[float] = _opt(
         None,
         "Remove connected components whose area is below this fraction of the total "
-        "surface area, in (0, 1) (off by default).",
+        "surface area, in (0, 1) (unset: off).",
     )
     keep_largest: bool = _opt(False, "Keep only the connected component with the largest surface area.")
     close_holes_max_edges: Optional[int] = _opt(
-        None, "Close holes whose boundary has at most this many edges, >= 3 (off by default)."
+        None, "Close holes whose boundary has at most this many edges, >= 3 (unset: off)."
     )
     smooth: SmoothingMethod = _opt(
         "none",
@@ -154,7 +154,7 @@ class PostConfig:
     decimate_faces: Optional[int] = _opt(
         None,
         "Decimate to this many faces by quadric edge collapse, keeping topology, "
-        "boundaries and face orientation, >= 4 (off by default).",
+        "boundaries and face orientation, >= 4 (unset: off).",
     )
     reorient: bool = _opt(
         True,
