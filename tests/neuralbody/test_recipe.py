@@ -11,7 +11,7 @@ def test_every_step_of_the_benchmark_recipe_is_a_valid_command(tmp_path):
     for words in steps.values():
         assert all("{" not in w for w in words)
         assert build_parser(words).parse_args(words).command_cls is not None  # argparse exits on a bad flag
-    runs = [s.name for s in recipe.steps if s.kind == "train" and s.name != "main"]
+    runs = [s.name for s in recipe.steps if s.kind == "train" and not s.name.startswith("main")]
     assert runs == ["frames_1", "frames_5", "frames_15", "frames_30", "views_1", "views_2", "no_mask_loss", "entropy",
                     "sdf"]
 
@@ -33,6 +33,10 @@ def test_every_step_of_the_benchmark_recipe_is_a_valid_command(tmp_path):
     assert [len(values(steps[r], "--frames")) for r in ("frames_1", "frames_5", "frames_15")] == [1, 5, 15]
     assert "--frames" not in steps["frames_30"] and [values(steps[r], "--views") for r in ("views_1", "views_2")] == [
         ["0"], ["0", "4"]]
+    # the main run with the entropy term is the main run with that flag added
+    main_words, entropy = steps["main"], steps["main_entropy"]
+    i = entropy.index("--opacity-entropy-weight")
+    assert entropy[:i] + entropy[i + 2:] == [w.replace("/main", "/main_entropy") for w in main_words]
     # the loss and geometry runs are the frames-30 run with one flag added
     reference = steps["frames_30"]
     for run, flag in (("no_mask_loss", ["--mask-loss-weight", "0"]), ("entropy", ["--opacity-entropy-weight", "0.01"]),
