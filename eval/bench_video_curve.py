@@ -18,8 +18,9 @@ from pathlib import Path
 from typing import Optional
 
 from recon.errors import InputError
+from recon.parallel import ExecutorConfig, run_jobs
 
-__all__ = ["BenchVideoCurveConfig", "run_bench_video_curve"]
+__all__ = ["BenchVideoCurveConfig", "run_bench_video_curve", "curve_row"]
 
 
 @dataclass
@@ -34,6 +35,9 @@ class BenchVideoCurveConfig:
     samples: int = field(default=64, metadata={"help": "samples per ray when rendering"})
     output_dir: Path = field(default=Path("out/bench_video_curve"), metadata={"help": "folder for the JSON and chart"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+    workers: int = field(default=1, metadata={"help": "models scored at once (each worker loads its model and the "
+                                                      "clip; the seconds are then shared-machine figures)"})
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig, metadata={"group": "execution"})
 
 
 def _models(run: Path) -> list[Path]:
@@ -47,24 +51,29 @@ def _models(run: Path) -> list[Path]:
 
 
 def run_bench_video_curve(cmd: BenchVideoCurveConfig) -> int:
-    import numpy as np
-
-    from recon.extract import ExtractConfig
     from recon.io import check_output_files, prepare_output_folder, read_mesh, write_json
     from recon.methods import load_method
-    from recon.pipeline import field_to_mesh
-    from recon.post import PostConfig
     from recon.video_set import read_trained_video
 
     from .bench_video import naked_body_mesh
-    from .image_scores import image_scores
     from .metrics import DEFINITION_VERSION, EvalConfig, evaluate_meshes
 
     run = Path(cmd.run)
     models = _models(run)
     json_path, png_path = check_output_files(cmd.output_dir, ["bench_video_curve.json", "bench_video_curve.png"],
                                              force=cmd.force)
+    if not isinstance(cmd.workers, int) or cmd.workers < 1:
+        raise InputError(f"workers: expected at least 1, got {cmd.workers!r}")
+    cmd.executor.validate()
     method = load_method(cmd.method, "video")
+    # every model file is read here first: a broken one is refused before any work, and
+    # the final model is dropped when it is the last snapshot
+    steps, todo = [], []
+    for path in models:
+        step = method.load(path).info.get("step")
+        if not (todo and step == steps[-1]):
+            steps.append(step)
+            todo.append(path)
     first = method.load(models[-1])
     train_video = read_trained_video(first.info)
     video = read_trained_video(first.info, all_cameras=True)
@@ -74,52 +83,76 @@ def run_bench_video_curve(cmd: BenchVideoCurveConfig) -> int:
         raise InputError(f"view: expected a camera index in 0..{len(video.cameras) - 1}, got {view}")
     trained = train_video.frames
     frames = list(cmd.frames) or sorted({trained[0], trained[len(trained) // 2], trained[-1]})
-    gts = {}
+    metrics, naked = EvalConfig(), []
     for f in frames:
-        path = video.root / "scans" / f"{video.number(f)}.ply"
+        path = _gt_path(video, f)
         if not path.is_file():
             raise InputError(f"scan {path}: no GT scan for frame {f} (expected a clip from recon synth video)")
-        gts[f] = read_mesh(path)
-    metrics, post = EvalConfig(), PostConfig(keep_largest=True)
-    naked = [evaluate_meshes(naked_body_mesh(video.vertices(f)), gts[f], metrics) for f in frames]
+        naked.append(evaluate_meshes(naked_body_mesh(video.vertices(f)), read_mesh(path), metrics))
     baseline = {"chamfer_cm": statistics.mean(m.chamfer_cm for m in naked),
                 "p2s_cm": statistics.mean(m.p2s_cm for m in naked)}
-    rows = []
-    for path in models:
-        rec = method.load(path)
-        if rows and rec.info.get("step") == rows[-1]["step"]:  # the final model is the last snapshot
-            continue
-        t0 = time.perf_counter()
-        cal = rec.calibrate_level(train_video, frames[:1], resolution=cmd.calibration_resolution)
-        scores = []
-        for f in frames:
-            mesh = field_to_mesh(rec.field(train_video, f), ExtractConfig(resolution=cmd.resolution, progress=False),
-                                 post, colors=False).mesh
-            m = evaluate_meshes(mesh, gts[f], metrics)
-            row = {"frame": f, "chamfer_cm": m.chamfer_cm, "p2s_cm": m.p2s_cm, "normal": m.normal}
-            if view is not None:
-                r = rec.render(video, f, view, samples=cmd.samples)
-                row.update(image_scores(r["rgb"], video.image(f, view) * video.mask(f, view)[..., None], r["box"]))
-            scores.append(row)
-        rows.append({"model": str(path), "step": rec.info.get("step"),
-                     "train_minutes": float(rec.info.get("train_seconds", float("nan"))) / 60,
-                     "density_level": cal["best"]["level"], "silhouette_iou": cal["best"]["silhouette_iou"],
-                     "chamfer_cm": statistics.mean(s["chamfer_cm"] for s in scores),
-                     "p2s_cm": statistics.mean(s["p2s_cm"] for s in scores),
-                     "psnr_image": statistics.mean(s["psnr_image"] for s in scores) if view is not None else None,
-                     "psnr_box": statistics.mean(s["psnr_box"] for s in scores) if view is not None else None,
-                     "seconds": time.perf_counter() - t0, "frames": scores})
-        r = rows[-1]
+    prepare_output_folder(cmd.output_dir)
+
+    def report(result: tuple[int, dict]) -> None:
+        r = result[1]
         print(f"step {r['step']} ({r['train_minutes']:.1f} min): Chamfer {r['chamfer_cm']:.2f} cm, "
               f"P2S {r['p2s_cm']:.2f} cm" + (f", PSNR {r['psnr_image']:.2f} dB" if view is not None else ""),
               flush=True)
+
+    results = run_jobs(curve_row, [(cmd, k, str(path), frames, view) for k, path in enumerate(todo)],
+                       workers=cmd.workers, executor=cmd.executor, memory_gb=4.0, on_result=report)
+    rows = [row for _, row in sorted(results, key=lambda r: r[0])]  # training order, whatever order they finished in
     record = {"benchmark": "recon bench video-curve", "metrics_definition": DEFINITION_VERSION, "run": str(run),
-              "frames": frames, "view": view, "resolution": cmd.resolution, "naked_body": baseline, "rows": rows}
-    prepare_output_folder(cmd.output_dir)
+              "frames": frames, "view": view, "resolution": cmd.resolution, "naked_body": baseline,
+              "workers": cmd.workers, "backend": cmd.executor.backend, "rows": rows}
     write_json(record, json_path, force=cmd.force)
     _chart(rows, baseline, png_path, view)
     print(f"naked body on the same frames: Chamfer {baseline['chamfer_cm']:.2f} cm; wrote {json_path}, {png_path}")
     return 0
+
+
+def _gt_path(video, frame: int) -> Path:
+    return video.root / "scans" / f"{video.number(frame)}.ply"
+
+
+def curve_row(cmd: BenchVideoCurveConfig, k: int, path: str, frames: list[int], view: Optional[int]) -> tuple[int, dict]:
+    """Score the ``k``-th model file: calibrate its level on the first frame, mesh and
+    score ``frames`` against their GT scans, render held-out camera ``view`` (None:
+    none). ``(k, row)``; runs in a worker."""
+    from recon.extract import ExtractConfig
+    from recon.io import read_mesh
+    from recon.methods import load_method
+    from recon.pipeline import field_to_mesh
+    from recon.post import PostConfig
+    from recon.video_set import read_trained_video
+
+    from .image_scores import image_scores
+    from .metrics import EvalConfig, evaluate_meshes
+
+    rec = load_method(cmd.method, "video").load(Path(path))
+    train_video = read_trained_video(rec.info)
+    video = read_trained_video(rec.info, all_cameras=True)
+    metrics, post = EvalConfig(), PostConfig(keep_largest=True)
+    t0 = time.perf_counter()
+    cal = rec.calibrate_level(train_video, frames[:1], resolution=cmd.calibration_resolution)
+    scores = []
+    for f in frames:
+        mesh = field_to_mesh(rec.field(train_video, f), ExtractConfig(resolution=cmd.resolution, progress=False),
+                             post, colors=False).mesh
+        m = evaluate_meshes(mesh, read_mesh(_gt_path(video, f)), metrics)
+        row = {"frame": f, "chamfer_cm": m.chamfer_cm, "p2s_cm": m.p2s_cm, "normal": m.normal}
+        if view is not None:
+            r = rec.render(video, f, view, samples=cmd.samples)
+            row.update(image_scores(r["rgb"], video.image(f, view) * video.mask(f, view)[..., None], r["box"]))
+        scores.append(row)
+    return k, {"model": path, "step": rec.info.get("step"),
+               "train_minutes": float(rec.info.get("train_seconds", float("nan"))) / 60,
+               "density_level": cal["best"]["level"], "silhouette_iou": cal["best"]["silhouette_iou"],
+               "chamfer_cm": statistics.mean(s["chamfer_cm"] for s in scores),
+               "p2s_cm": statistics.mean(s["p2s_cm"] for s in scores),
+               "psnr_image": statistics.mean(s["psnr_image"] for s in scores) if view is not None else None,
+               "psnr_box": statistics.mean(s["psnr_box"] for s in scores) if view is not None else None,
+               "seconds": time.perf_counter() - t0, "frames": scores}
 
 
 def _chart(rows: list[dict], baseline: dict, path: Path, view) -> None:

@@ -17,14 +17,16 @@ settings fixed, then calibrate those on the exact masks with the chosen floor.
 
 from __future__ import annotations
 
+import functools
 import statistics
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Optional
 
 from recon.errors import InputError
+from recon.parallel import ExecutorConfig, run_jobs
 
-__all__ = ["CalibrateConfig", "run_calibrate"]
+__all__ = ["CalibrateConfig", "run_calibrate", "calibrate_view"]
 
 
 @dataclass
@@ -57,19 +59,18 @@ class CalibrateConfig:
     output: Path = field(default=Path("out/calibrate.json"), metadata={"help": "JSON record", "aliases": ("-o",)})
     output_model: Optional[Path] = field(default=None, metadata={"help": "write the calibrated model here"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+    workers: int = field(default=1, metadata={"help": "validation views scored at once (each worker loads the model)"})
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig, metadata={"group": "execution"})
 
 
 def run_calibrate(cmd: CalibrateConfig) -> int:
     import pifu
     from pifu.checkpoint import save_model
     from pifu.config import InferenceConfig
-    from recon.extract import ExtractConfig
-    from recon.image import read_image, read_mask
-    from recon.io import check_output_path, read_mesh, write_json
+    from recon.io import check_output_path, write_json
     from recon.single_image_set import list_views
 
-    from .bench_digitize import offset_mask
-    from .metrics import DEFINITION_VERSION, EvalConfig, evaluate_meshes
+    from .metrics import DEFINITION_VERSION
 
     check_output_path(cmd.output, force=cmd.force, suffixes=(".json",))
     if cmd.output_model is not None:
@@ -82,36 +83,31 @@ def run_calibrate(cmd: CalibrateConfig) -> int:
         raise InputError(f"silhouette_fills: expected fractions in [0, 1] (0: no fill), got {list(cmd.silhouette_fills)}")
     if not cmd.silhouette_fill_floors or any(not 0 <= f < 1 for f in cmd.silhouette_fill_floors):
         raise InputError(f"silhouette_fill_floors: expected occupancies in [0, 1), got {list(cmd.silhouette_fill_floors)}")
+    if not isinstance(cmd.workers, int) or cmd.workers < 1:
+        raise InputError(f"workers: expected at least 1, got {cmd.workers!r}")
+    cmd.executor.validate()
     # JSON has no inf: "no carving" is recorded as null, as the model file carries it; so is "no fill"
     margins = [None if m == float("inf") else float(m) for m in cmd.depth_margins_m]
     # a floor only means something with a fill: "no fill" is tried once
     fills = [(None, 0.0) if f == 0 else (float(f), float(floor))
              for f in dict.fromkeys(cmd.silhouette_fills) for floor in (cmd.silhouette_fill_floors if f else (0.0,))]
+    settings = [InferenceConfig(level, margin, fill, floor)
+                for fill, floor in fills for margin in margins for level in cmd.levels]
+    for setting in settings:
+        setting.validate()
     views = list_views(cmd.views, cmd.image_resolution, cmd.scans, exact=True, view_step=cmd.view_step)
-    rec = pifu.load(cmd.checkpoint)
+    rec = _model(cmd.checkpoint)  # refuses a bad checkpoint before any work
     if rec.model.depth_head is None and any(m is not None for m in margins):
         raise InputError(f"depth_margins_m {list(cmd.depth_margins_m)}: this model predicts no depth maps to carve "
                          f"with (expected inf only)")
-    gts = {v.scan: read_mesh(v.gt) for v in views}
-    masks = {}
-    if cmd.mask_offset_px:
-        for v in views:
-            shape = read_image(v.image)[0].shape[:2]
-            masks[v] = offset_mask(read_mask(v.mask, shape), cmd.mask_offset_px)
-    rows, extract, metrics = [], ExtractConfig(resolution=cmd.resolution), EvalConfig(normal=False, iou=False,
-                                                                                      samples=20_000)
-    for fill, floor in fills:
-        for margin in margins:
-            for level in cmd.levels:
-                setting = InferenceConfig(level, margin, fill, floor)
-                setting.validate()
-                ch = []
-                for v in views:
-                    result = rec.digitize(v.image, masks.get(v, v.mask), v.load_camera(), extract=extract,
-                                          colors=False, **_overrides(setting))
-                    ch.append(evaluate_meshes(result.mesh, gts[v.scan], metrics).chamfer_cm)
-                rows.append({**asdict(setting), "chamfer_cm_mean": statistics.mean(ch), "chamfer_cm": ch})
-                print(f"{_describe(setting)}: Chamfer {statistics.mean(ch):.3f} cm over {len(ch)} views")
+    # one job per view, every setting in it: a worker loads the model once for all of them
+    results = sorted(run_jobs(calibrate_view, [(cmd, k, v, settings) for k, v in enumerate(views)],
+                              workers=cmd.workers, executor=cmd.executor, memory_gb=2.0))
+    rows = []
+    for j, setting in enumerate(settings):
+        ch = [chamfers[j] for _, chamfers in results]  # in view order, whatever order the jobs finished in
+        rows.append({**asdict(setting), "chamfer_cm_mean": statistics.mean(ch), "chamfer_cm": ch})
+        print(f"{_describe(setting)}: Chamfer {statistics.mean(ch):.3f} cm over {len(ch)} views")
     best = min(rows, key=lambda row: row["chamfer_cm_mean"])
     keys = [f.name for f in fields(InferenceConfig)]
     chosen = InferenceConfig(**{k: best[k] for k in keys})
@@ -127,6 +123,39 @@ def run_calibrate(cmd: CalibrateConfig) -> int:
                    info={**rec.info, "calibration": calibration})
         print(f"wrote {cmd.output_model} with {_describe(chosen)}")
     return 0
+
+
+@functools.lru_cache(maxsize=2)
+def _model(checkpoint: Optional[Path]):
+    """The model, loaded once per process (a worker scores many views)."""
+    import pifu
+
+    return pifu.load(checkpoint)
+
+
+def calibrate_view(cmd: CalibrateConfig, k: int, view, settings: list) -> tuple[int, list[float]]:
+    """Digitize validation view ``view`` (the ``k``-th) with every setting and score each
+    against its scan: ``(k, Chamfer in cm per setting)``. Runs in a worker."""
+    from recon.extract import ExtractConfig
+    from recon.image import read_image, read_mask
+    from recon.io import read_mesh
+
+    from .bench_digitize import offset_mask
+    from .metrics import EvalConfig, evaluate_meshes
+
+    rec = _model(cmd.checkpoint)
+    mask = view.mask
+    if cmd.mask_offset_px:
+        mask = offset_mask(read_mask(view.mask, read_image(view.image)[0].shape[:2]), cmd.mask_offset_px)
+    gt = read_mesh(view.gt)
+    extract, metrics = ExtractConfig(resolution=cmd.resolution, progress=False), EvalConfig(normal=False, iou=False,
+                                                                                            samples=20_000)
+    chamfers = []
+    for setting in settings:
+        result = rec.digitize(view.image, mask, view.load_camera(), extract=extract, colors=False,
+                              **_overrides(setting))
+        chamfers.append(evaluate_meshes(result.mesh, gt, metrics).chamfer_cm)
+    return k, chamfers
 
 
 def _overrides(s) -> dict:

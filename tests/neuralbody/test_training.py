@@ -210,6 +210,13 @@ def test_the_curve_scores_every_snapshot_against_training_time(tiny_run, tmp_pat
     assert all(np.isfinite(r["chamfer_cm"]) and r["density_level"] > 0 for r in rows)
     assert rec["view"] is None and rows[0]["psnr_image"] is None  # the tiny clip holds no camera out
     assert rec["naked_body"]["chamfer_cm"] > 0 and (out / "bench_video_curve.png").stat().st_size > 0
+    # two worker processes: the same rows in training order, only the seconds differ
+    assert main(["bench", "video-curve", str(run), "--frames", "0", "--resolution", "24", "--calibration-resolution",
+                 "24", "--workers", "2", "--output-dir", str(tmp_path / "par")]) == 0
+    par = json.loads((tmp_path / "par" / "bench_video_curve.json").read_text())
+    untimed = [{k: v for k, v in r.items() if k != "seconds"} for r in rows]
+    assert [{k: v for k, v in r.items() if k != "seconds"} for r in par["rows"]] == untimed
+    assert par["workers"] == 2 and par["backend"] == "local"
     assert main(["bench", "video-curve", str(tmp_path), "--output-dir", str(tmp_path / "none")]) == 2  # no run
 
 

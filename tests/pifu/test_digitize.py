@@ -382,6 +382,10 @@ def test_calibration_writes_a_model_that_digitize_follows(tiny_set, tmp_path):
                             resolution=32, output=tmp_path / "grown.json")
     assert run_calibrate(grown) == 0
     g = json.loads((tmp_path / "grown.json").read_text())
+    # two worker processes: the same rows, in view order
+    par = CalibrateConfig(**{**grown.__dict__, "output": tmp_path / "grown_par.json", "workers": 2})
+    assert run_calibrate(par) == 0
+    assert json.loads((tmp_path / "grown_par.json").read_text())["rows"] == g["rows"]
     assert g["mask_offset_px"] == 3 and [r["silhouette_fill_floor"] for r in g["rows"]] == [0.0, 0.05]
     exact = next(r for r in record["rows"] if (r["level"], r["depth_margin_m"], r["silhouette_fill"]) == (0.5, None, 0.5))
     assert g["rows"][1]["chamfer_cm"] != exact["chamfer_cm"]
