@@ -13,8 +13,6 @@ logs and DDP are :mod:`recon.train`'s; the model file is ``RUN/model.safetensors
 from __future__ import annotations
 
 import functools
-import json
-import os
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -160,57 +158,28 @@ class NormalTask:
 
 
 def save_normal_net(path: Path, model, info: dict | None = None) -> Path:
-    """Write a normal net atomically: safetensors weights, its config and ``info`` as JSON."""
-    from safetensors.torch import save_file
+    """Write a normal net atomically (:mod:`recon.modelfile`): weights, its config and ``info``."""
+    from recon.modelfile import write_model_file
 
-    from recon.io import current_umask, json_default
-
-    path = Path(path)
-    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    meta = {"format": NORMAL_MODEL_FORMAT, "config": json.dumps(asdict(model.cfg)),
-            "info": json.dumps(info or {}, default=json_default)}
-    tmp = path.with_name(f".{path.name}.tmp")
-    save_file(state, str(tmp), metadata=meta)
-    os.chmod(tmp, 0o666 & ~current_umask())
-    tmp.replace(path)
-    return path
+    return write_model_file(path, model, NORMAL_MODEL_FORMAT, {"config": asdict(model.cfg), "info": info or {}})
 
 
 def load_normal_net(path: Path, device: str | torch.device = "cpu"):
     """``(NormalNet in eval mode, info)`` from a file :func:`save_normal_net` wrote;
     refuses other formats and weights that do not fit their config."""
-    from safetensors import SafetensorError, safe_open
-
-    from recon.configdict import check_model_fits_file, dataclass_from_dict
+    from recon.configdict import dataclass_from_dict
+    from recon.modelfile import load_weights, read_model_file
 
     from .normals import NormalNet, NormalNetConfig
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"normal net {path}: no such file")
-    try:
-        f = safe_open(str(path), framework="pt", device="cpu")
-    except (SafetensorError, OSError, ValueError) as e:
-        raise InputError(f"normal net {path}: not a readable safetensors file ({e})") from None
-    meta = f.metadata() or {}
-    if meta.get("format") != NORMAL_MODEL_FORMAT:
-        raise InputError(f"normal net {path}: expected format {NORMAL_MODEL_FORMAT!r}, found {meta.get('format')!r}")
-    try:
-        data, info = json.loads(meta["config"]), json.loads(meta.get("info", "{}"))
-    except (KeyError, ValueError) as e:
-        raise InputError(f"normal net {path}: its metadata does not describe a normal net ({e})") from None
-    cfg = dataclass_from_dict(NormalNetConfig, data, f"normal net {path}: config")
+    file = read_model_file(path, NORMAL_MODEL_FORMAT, ("config",), what="normal net",
+                           expected="model.safetensors as `recon train normals` writes it")
+    cfg = dataclass_from_dict(NormalNetConfig, file.records["config"], f"{file.where}: config")
     try:
         cfg.validate()
     except InputError as e:
-        raise InputError(f"normal net {path}: config: {e}") from None
-    check_model_fits_file(lambda: NormalNet(cfg), path.stat().st_size, f"normal net {path}: config")
-    model = NormalNet(cfg)
-    try:
-        model.load_state_dict({k: f.get_tensor(k) for k in f.keys()})
-    except RuntimeError as e:
-        raise InputError(f"normal net {path}: its weights do not fit its config ({str(e).splitlines()[0]})") from None
-    return model.to(device).eval(), info
+        raise InputError(f"{file.where}: config: {e}") from None
+    return load_weights(lambda: NormalNet(cfg), file, device), dict(file.records.get("info", {}))
 
 
 def train(cfg: NormalTrainConfig) -> dict:

@@ -104,7 +104,7 @@ def test_a_tiny_run_learns_the_normals_and_saves_a_model(tiny_set, tmp_path):
     assert bench["summary"]["images"] == 4 and len(bench["rows"]) == 4
     assert bench["summary"]["front_angle_deg"]["mean"] == pytest.approx(scores["front_angle_deg"], rel=1e-4)
     (tmp_path / "bad.safetensors").write_bytes(b"not a model")
-    with pytest.raises(InputError, match="not a readable safetensors file"):
+    with pytest.raises(InputError, match="not a readable safetensors model file"):
         load_normal_net(tmp_path / "bad.safetensors")
     assert main(["train", "normals", str(tiny_set), "-o", str(tmp_path / "r2"), "--image-size", "60", "--steps",
                  "1", "--val-scans", "0"]) == 2  # not a multiple of 2 ** downsamplings

@@ -219,7 +219,7 @@ def test_corrupt_and_mismatched_checkpoints(tmp_path, tiny_config):
     save_file(big, str(tmp_path / "mix2.safetensors"), metadata={
         "format": "recon-pifu-model/2", "config": json.dumps(config_to_dict(cfg)),
         "inference": json.dumps(dataclasses.asdict(settings)), "info": "{}"})
-    with pytest.raises(InputError, match="do not match the model"):
+    with pytest.raises(InputError, match="do not fit the network its config describes"):
         load_model(tmp_path / "mix2.safetensors")
     # a config from another version of the code
     data = config_to_dict(cfg)
