@@ -25,8 +25,9 @@ from recon.errors import InputError
 from recon.parallel import ExecutorConfig, run_jobs
 from recon.post import PostConfig, digitize_post
 
-#: ``--mask-source`` choices: the GT mask, or the fallback of recon digitize
-MASK_SOURCES = ("gt", "grabcut")
+#: ``--mask-source`` choices: the GT mask, or an automatic segmentation of the image
+#: (the learned segmenter, recon digitize's default; or GrabCut)
+MASK_SOURCES = ("gt", "segmenter", "grabcut")
 
 __all__ = ["BenchDigitizeConfig", "run_bench_digitize", "heldout_images", "offset_mask", "bench_mask"]
 
@@ -47,11 +48,15 @@ class BenchDigitizeConfig:
     scans: int = field(default=20, metadata={"help": "held-out scans to use (first N)"})
     views_per_scan: int = field(default=4, metadata={"help": "views per scan (first N, in yaw order)"})
     surface: SurfaceOverrides = field(default_factory=SurfaceOverrides, metadata={"group": "surface"})
-    mask_source: Literal["gt", "grabcut"] = field(
+    mask_source: Literal["gt", "segmenter", "grabcut"] = field(
         default="gt",
-        metadata={"help": "the subject mask each view is digitized with: the view's GT mask, or GrabCut on the image "
-                          "as recon digitize segments plain RGB"},
+        metadata={"help": "the subject mask each view is digitized with: the view's GT mask, or an automatic "
+                          "segmentation of the image: the learned segmenter (as recon digitize segments plain RGB) "
+                          "or GrabCut"},
     )
+    segmenter_weights: Optional[Path] = field(
+        default=None, metadata={"help": "with --mask-source segmenter: the segmenter's model.safetensors (default: "
+                                        "the shipped one)"})
     mask_offset_px: int = field(
         default=0,
         metadata={"help": "grow (> 0) or shrink (< 0) that mask by this many pixels of the fed image (a disk), to "
@@ -83,9 +88,10 @@ def offset_mask(mask, pixels: int):
     return op(mask.astype(np.uint8), disk, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
 
 
-def bench_mask(item: dict, source: str, offset_px: int):
+def bench_mask(item: dict, source: str, offset_px: int, segmenter_weights: Optional[Path] = None):
     """``(mask, iou)``: the (H, W) bool mask a view is digitized with (its GT mask, or
-    GrabCut on its image; then offset) and its IoU with the GT mask."""
+    the learned segmenter's or GrabCut's on its image; then offset) and its IoU with the
+    GT mask."""
     from recon.image import read_image, read_mask
     from recon.segment import grabcut_mask
 
@@ -95,6 +101,10 @@ def bench_mask(item: dict, source: str, offset_px: int):
         m = gt
     elif source == "grabcut":
         m = grabcut_mask(rgb)
+    elif source == "segmenter":
+        from pifu.segmenter import segment_with, shipped_segmenter
+
+        m = segment_with(shipped_segmenter(segmenter_weights), rgb).mask
     else:
         raise InputError(f"mask_source: expected {', '.join(MASK_SOURCES)}, got {source!r}")
     m = offset_mask(m, offset_px)
@@ -260,7 +270,7 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
     depth = photo_depth(it)  # a perspective (photo-like) view: the subject's depth, for weak perspective
     plain = cmd.mask_source == "gt" and cmd.mask_offset_px == 0
     t_mask = time.perf_counter()  # GrabCut's seconds are not in the digitize record's: the mask is passed in
-    mask, mask_iou = (it["mask"], 1.0) if plain else bench_mask(it, cmd.mask_source, cmd.mask_offset_px)
+    mask, mask_iou = (it["mask"], 1.0) if plain else bench_mask(it, cmd.mask_source, cmd.mask_offset_px, cmd.segmenter_weights)
     t_mask = time.perf_counter() - t_mask
     rows, inference = [], None
     for dense in [False] + ([True] if k < cmd.dense_images else []):

@@ -67,7 +67,8 @@ from .frame import ViewFrame
 from .image import crop_square, subject_box, to_network_input
 from .model import PixelAlignedIF
 
-__all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "image_camera", "DEFAULT_SUBJECT_SIZE_M",
+__all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "image_camera", "segmenter_of",
+           "SEGMENTERS", "DEFAULT_SUBJECT_SIZE_M",
            "FILL_GRID", "FILL_DEPTHS", "CARVE_EDGE_M"]
 
 #: Width (m) of the carve's soft edge: occupancy is multiplied by ``sigmoid(c / CARVE_EDGE_M)``
@@ -297,6 +298,30 @@ def _scaled_camera(camera, f: float):
 
 
 @dataclass
+#: ``segmenter`` choices of :meth:`Reconstructor.field` (``recon digitize --segmenter``)
+SEGMENTERS = ("learned", "grabcut")
+
+
+def segmenter_of(name: str, weights: str | Path | None = None):
+    """The ``segment`` callable :func:`recon.image.load_subject` runs on an image that
+    comes without a mask: the learned segmenter (loaded on first use, once per process)
+    or None for GrabCut."""
+    if name not in SEGMENTERS:
+        raise InputError(f"segmenter: expected one of {list(SEGMENTERS)}, got {name!r}")
+    if weights is not None and name != "learned":
+        raise InputError(f"segmenter_weights: only the learned segmenter has weights, got {weights} with "
+                         f"--segmenter {name}")
+    if name == "grabcut":
+        return None
+
+    def segment(rgb: np.ndarray):
+        from .segmenter import segment_with, shipped_segmenter
+
+        return segment_with(shipped_segmenter(None if weights is None else Path(weights)), rgb)
+
+    return segment
+
+
 class Reconstructor:
     """A loaded PIFu model, ready to digitize images (``pifu.load(checkpoint)``).
     ``inference`` is the model file's :class:`~pifu.config.InferenceConfig`, the
@@ -331,19 +356,23 @@ class Reconstructor:
     def field(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
               subject_depth_m: float | None = None, subject_size_m: float = DEFAULT_SUBJECT_SIZE_M,
               max_image_pixels: int | None = MAX_IMAGE_PIXELS, output_frame: str = "upright",
-              save_mask: str | Path | None = None, **overrides) -> MethodField:
+              save_mask: str | Path | None = None, segmenter: str = "learned",
+              segmenter_weights: str | Path | None = None, **overrides) -> MethodField:
         """Image file → the field with its world transform and vertex colours, for
         :func:`recon.pipeline.field_to_mesh`. ``mask``: a mask file, or an (H, W) array of
         the image's size (default: the image's alpha, else GrabCut; see
         :func:`recon.image.load_subject`; files whose header claims more than
         ``max_image_pixels`` are refused). ``output_frame``: without a camera, "upright"
         or "image" (the module doc). ``save_mask``: write the mask used there (PNG at the
-        file's size; rewritten if it exists). ``overrides``: :meth:`settings`."""
+        file's size; rewritten if it exists). ``segmenter``: how an image without a mask
+        or matte is segmented, "learned" (:mod:`pifu.segmenter`, its weights
+        ``segmenter_weights`` or the shipped ones) or "grabcut" (:mod:`recon.segment`).
+        ``overrides``: :meth:`settings`."""
         if output_frame not in OUTPUT_FRAMES:
             raise InputError(f"output_frame: expected one of {list(OUTPUT_FRAMES)}, got {output_frame!r}")
         inference = self.settings(**overrides)
         t0 = time.perf_counter()
-        loaded = load_subject(image, mask, max_pixels=max_image_pixels)
+        loaded = load_subject(image, mask, max_pixels=max_image_pixels, segment=segmenter_of(segmenter, segmenter_weights))
         if save_mask is not None:
             write_mask(loaded.mask, save_mask, loaded.original_size, force=True)
             loaded.notes.append(f"image {image}: the mask used is saved in {save_mask}")

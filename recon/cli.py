@@ -47,6 +47,8 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         **{name: (entry.train_command, entry.train_summary) for name, entry in METHODS.items()},
         "normals": ("pifu.normals_training:NormalTrainConfig",
                     "Train a front/back normal net (PIFuHD's) on a single-image set."),
+        "segmenter": ("pifu.segmenter_training:SegmenterTrainConfig",
+                      "Train the person segmenter on a photo-like single-image set."),
     }),
     "video": ("Reconstruct a person from a multi-view video (Neural Body).", {
         "train": (METHODS["neuralbody"].train_command, METHODS["neuralbody"].train_summary),

@@ -121,8 +121,14 @@ class DigitizeCommand:
         metadata={"help": "subject mask (white = person), or a folder of masks named like the images; default: "
                           "NAME_mask.png (or .jpg, ...) beside NAME.png, as PIFu's samples come (such files are "
                           "never digitized themselves), else the alpha channel if it is a matte, else automatic "
-                          "segmentation (GrabCut seeded by a model of the background)"},
+                          "segmentation (--segmenter)"},
     )
+    segmenter: Literal["learned", "grabcut"] = field(
+        default="learned",
+        metadata={"help": "how an image without a mask or matte is segmented: learned (a small network trained on "
+                          "photo-like renders, shipped) or grabcut (classical, for a plain backdrop)"})
+    segmenter_weights: Optional[Path] = field(
+        default=None, metadata={"help": "the learned segmenter's model.safetensors (default: the shipped one)"})
     save_mask: Optional[Path] = field(
         default=None,
         metadata={"help": "write the mask actually used here (a .png; for a folder of images, a folder of "
@@ -320,7 +326,8 @@ def digitize_item(cmd: DigitizeCommand, image: Path, mask: Optional[Path], camer
         source = model.field(
             image, mask, load_camera(camera) if camera is not None else None, subject_depth_m=cmd.subject_depth_m,
             subject_size_m=cmd.subject_size_m, max_image_pixels=cmd.max_image_pixels,
-            output_frame=cmd.output_frame, save_mask=cmd._mask_path(image, folder), **cmd.surface.as_kwargs(),
+            output_frame=cmd.output_frame, save_mask=cmd._mask_path(image, folder), segmenter=cmd.segmenter,
+            segmenter_weights=cmd.segmenter_weights, **cmd.surface.as_kwargs(),
         )
         result = field_to_mesh(source, cmd._extract(), cmd.post, colors=cmd.colors)
         write_mesh(result.mesh, out, force=cmd.force)

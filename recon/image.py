@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -56,11 +57,11 @@ MIN_TRANSPARENT_FRACTION = 0.01
 class LoadedImage:
     rgb: np.ndarray  # (H, W, 3) float32 [0, 1]
     mask: np.ndarray  # (H, W) bool
-    mask_source: str  # "file", "array", "alpha" or "grabcut"
+    mask_source: str  # "file", "array", "alpha", or the segmenter's: "grabcut" or "segmenter"
     downscale: float  # original side / loaded side (1 when not downscaled)
     notes: list[str]
     original_size: tuple[int, int] = (0, 0)  # (width, height) of the file
-    segmentation: dict | None = None  # with mask_source "grabcut": how it was seeded (recon.segment.Segmentation)
+    segmentation: dict | None = None  # when segmented: the segmenter's record (recon.segment.Segmentation.record)
 
 
 def image_size(path: str | Path, what: str = "image") -> tuple[int, int] | None:
@@ -234,11 +235,14 @@ def _resize_mask(m: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 def load_subject(image: str | Path, mask: str | Path | np.ndarray | None = None, *,
                  max_side: int = MAX_IMAGE_SIDE, max_pixels: int | None = MAX_IMAGE_PIXELS,
-                 min_subject_px: int = MIN_SUBJECT_PX) -> LoadedImage:
+                 min_subject_px: int = MIN_SUBJECT_PX, segment: Callable | None = None) -> LoadedImage:
     """Read an image and its subject mask: from ``mask`` if given (a file, or an (H, W)
     array of the file's size: bool, or numbers > 0.5 = subject), else the image's alpha
     channel when it is a matte (at least :data:`MIN_TRANSPARENT_FRACTION` of it
-    transparent), else :func:`recon.segment.segment_person`.
+    transparent), else ``segment(rgb)`` (default :func:`recon.segment.segment_person`,
+    GrabCut): a result with ``mask``, ``source``, ``describe()``, ``confidence()`` and
+    ``record()``, as :class:`recon.segment.Segmentation` (a method may bring a learned
+    segmenter).
 
     Files over ``max_pixels`` are refused from their header, before decoding; images
     larger than ``max_side`` are downscaled while decoding (with a note). Raises
@@ -270,16 +274,16 @@ def load_subject(image: str | Path, mask: str | Path | np.ndarray | None = None,
                          f"so it is not a matte (under {100 * MIN_TRANSPARENT_FRACTION:g}% transparent); "
                          "the subject was segmented instead")
         m = None
-        source = "grabcut"
     segmentation = None
     if m is None:
-        seg = segment_person(rgb)
-        m = seg.mask
-        segmentation = {"seed": seg.seed, "backdrop_explained": seg.backdrop_explained, "threshold": seg.threshold}
+        seg = (segment or segment_person)(rgb)
+        m, source = seg.mask, seg.source
+        segmentation = seg.record()
         notes.append(f"image {image}: no mask or alpha matte, so the person was found by automatic segmentation, "
                      f"{seg.describe()}; {seg.confidence()}")
-    where = {"file": f"mask {mask}", "array": "the mask array", "alpha": f"the alpha channel of {image}",
-             "grabcut": f"GrabCut on {image}"}[source]
+        where = f"the automatic segmentation of {image}"
+    else:
+        where = {"file": f"mask {mask}", "array": "the mask array", "alpha": f"the alpha channel of {image}"}[source]
     if not m.any():
         raise InputError(f"no person found: {where} is empty (expected a subject mask with some pixels set)")
     rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))

@@ -49,6 +49,7 @@ class Segmentation:
     seed: str  # what seeded GrabCut: "smooth backdrop", "frame colours" or "centred box" (nothing else to go by)
     backdrop_explained: float  # fraction of the frame the smooth backdrop explains
     threshold: float  # colour distance above which a pixel seeded the foreground
+    source: str = "grabcut"  # the mask_source of an image segmented so (recon.image.LoadedImage)
 
     def confidence(self) -> str:
         """How far to trust the mask, in plain words, from what seeded it: a smooth backdrop
@@ -60,6 +61,11 @@ class Segmentation:
         if self.seed == "centred box":
             return "unreliable: nothing told the person from the background; give a mask"
         return "check it: the background is not plain, and parts of it may be taken for the person"
+
+    def record(self) -> dict:
+        """What a run's stats keep of it."""
+        return {"segmenter": "grabcut", "seed": self.seed, "backdrop_explained": self.backdrop_explained,
+                "threshold": self.threshold}
 
     def describe(self) -> str:
         if self.seed == "centred box":

@@ -336,7 +336,7 @@ def test_bench_masks_grow_shrink_and_segment(tiny_set):
     assert (thin <= gt).all() and iou == pytest.approx(thin.sum() / gt.sum()) and iou < 1
     cut, iou = bench_mask(it, "grabcut", 0)
     assert iou == pytest.approx((cut & gt).sum() / (cut | gt).sum())
-    with pytest.raises(InputError, match="mask_source: expected gt, grabcut"):
+    with pytest.raises(InputError, match="mask_source: expected gt, segmenter, grabcut"):
         bench_mask(it, "magic", 0)
 
 
