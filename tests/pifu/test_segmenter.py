@@ -127,3 +127,22 @@ def test_load_subject_reports_a_learned_segmentation(tmp_path, person_image, wri
     assert loaded.mask_source == "segmenter" and loaded.segmentation["uncertain_share"] == 0.01
     assert (loaded.mask[10:100, 20:70]).all() and loaded.mask.sum() == 90 * 50
     assert any("learned person segmenter" in n and "likely reliable" in n for n in loaded.notes)
+
+
+def test_the_shipped_segmenter_finds_the_example_person(tmp_path, capsys):
+    """Digitizing the example photo without its mask: the shipped segmenter's mask (saved
+    with --save-mask) is the example's true mask, and the note names it."""
+    from pathlib import Path
+
+    from pifu.segmenter import SHIPPED_SEGMENTER
+    from recon.cli import main
+    from recon.image import read_mask
+
+    example = Path(__file__).parents[2] / "examples" / "digitize"
+    assert SHIPPED_SEGMENTER.is_file() and SHIPPED_SEGMENTER.stat().st_size < 10 * 2**20
+    used = tmp_path / "used.png"
+    assert main(["digitize", str(example / "rgb.png"), "-o", str(tmp_path / "m.ply"), "--save-mask", str(used),
+                 "--resolution", "32", "--no-colors"]) == 0
+    assert "learned person segmenter" in capsys.readouterr().err
+    gt = read_mask(example / "mask.png", (512, 512))
+    assert mask_iou(read_mask(used, gt.shape), gt) > 0.95
