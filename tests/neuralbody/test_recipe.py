@@ -33,14 +33,22 @@ def test_every_step_of_the_benchmark_recipe_is_a_valid_command(tmp_path):
     assert [len(values(steps[r], "--frames")) for r in ("frames_1", "frames_5", "frames_15")] == [1, 5, 15]
     assert "--frames" not in steps["frames_30"] and [values(steps[r], "--views") for r in ("views_1", "views_2")] == [
         ["0"], ["0", "4"]]
-    # the main run with the entropy term is the main run with that flag added
+    # the runs measured before the entropy term became the default pin it off; the main
+    # run with it is the main run with that one value changed
+    assert all(value(steps[r], "--opacity-entropy-weight") == ["0"]
+               for r in ("main", "frames_1", "frames_5", "frames_15", "frames_30", "views_1", "views_2",
+                         "no_mask_loss", "sdf"))
     main_words, entropy = steps["main"], steps["main_entropy"]
-    i = entropy.index("--opacity-entropy-weight")
-    assert entropy[:i] + entropy[i + 2:] == [w.replace("/main", "/main_entropy") for w in main_words]
-    # the loss and geometry runs are the frames-30 run with one flag added
+    i = main_words.index("--opacity-entropy-weight")
+    assert entropy == [w.replace("/main", "/main_entropy") for w in main_words[:i + 1]] + ["0.01"] + [
+        w.replace("/main", "/main_entropy") for w in main_words[i + 2:]]
+    # the loss and geometry runs are the frames-30 run with one flag added (entropy: its value changed)
     reference = steps["frames_30"]
-    for run, flag in (("no_mask_loss", ["--mask-loss-weight", "0"]), ("entropy", ["--opacity-entropy-weight", "0.01"]),
-                      ("sdf", ["--geometry", "sdf"])):
+    for run, flag in (("no_mask_loss", ["--mask-loss-weight", "0"]), ("sdf", ["--geometry", "sdf"])):
         words = steps[run]
         i = words.index(flag[0])
         assert words[i:i + 2] == flag and words[:i] + words[i + 2:] == [w.replace("frames_30", run) for w in reference]
+    words = steps["entropy"]
+    i = words.index("--opacity-entropy-weight")
+    assert words[i + 1] == "0.01" and words[:i + 1] + ["0"] + words[i + 2:] == [
+        w.replace("frames_30", "entropy") for w in reference]

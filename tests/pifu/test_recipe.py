@@ -26,6 +26,24 @@ def test_every_step_of_the_shipped_recipe_is_a_valid_command(tmp_path):
         assert words[words.index("--init-weights") + 1] == str(tmp_path / before.name / "model.safetensors")
 
 
+def test_the_segmenter_and_normal_net_recipes_share_the_pifu_data_and_bench_held_out_scans(tmp_path):
+    """Their data steps are pifu-small's own commands (one --data folder serves all three),
+    and each benches on the held-out scans, never on what it trained on."""
+    pifu_small = {s.name: s.words(tmp_path, tmp_path) for s in load_recipe(shipped_recipe("pifu-small")).steps}
+    for name in ("person-segmenter", "normals-small"):
+        steps = {s.name: s for s in load_recipe(shipped_recipe(name)).steps}
+        for step in steps.values():
+            words = step.words(tmp_path, tmp_path)
+            assert build_parser(words).parse_args(words).command_cls is not None
+            if step.kind == "data" and step.name in pifu_small:
+                assert words == pifu_small[step.name]
+        train = steps["train"].words(tmp_path, tmp_path)
+        assert str(tmp_path / "train_") in train[2]
+        for bench in (s for s in steps.values() if s.kind == "bench"):
+            words = bench.words(tmp_path, tmp_path)
+            assert any(w.startswith(str(tmp_path / "heldout_")) for w in words)
+
+
 def _three_scan_set(tiny_set, root):
     """A set of three scans (links to the tiny set's one), as the recipe's validation split needs."""
     views = root / "train_views"
