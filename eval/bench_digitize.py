@@ -25,9 +25,9 @@ from recon.errors import InputError
 from recon.parallel import ExecutorConfig, run_jobs
 from recon.post import PostConfig, digitize_post
 
-#: ``--mask-source`` choices: the GT mask, or an automatic segmentation of the image
-#: (the learned segmenter, recon digitize's default; or GrabCut)
-MASK_SOURCES = ("gt", "segmenter", "grabcut")
+#: ``--mask-source`` choices: the GT mask, or an automatic segmentation of the image,
+#: as ``recon digitize --segmenter`` makes it (pifu.digitize.segmenter_of)
+MASK_SOURCES = ("gt", "auto", "learned", "grabcut")
 
 __all__ = ["BenchDigitizeConfig", "run_bench_digitize", "heldout_images", "offset_mask", "bench_mask"]
 
@@ -48,14 +48,13 @@ class BenchDigitizeConfig:
     scans: int = field(default=20, metadata={"help": "held-out scans to use (first N)"})
     views_per_scan: int = field(default=4, metadata={"help": "views per scan (first N, in yaw order)"})
     surface: SurfaceOverrides = field(default_factory=SurfaceOverrides, metadata={"group": "surface"})
-    mask_source: Literal["gt", "segmenter", "grabcut"] = field(
+    mask_source: Literal["gt", "auto", "learned", "grabcut"] = field(
         default="gt",
         metadata={"help": "the subject mask each view is digitized with: the view's GT mask, or an automatic "
-                          "segmentation of the image: the learned segmenter (as recon digitize segments plain RGB) "
-                          "or GrabCut"},
+                          "segmentation of the image as recon digitize --segmenter makes it (auto: its default)"},
     )
     segmenter_weights: Optional[Path] = field(
-        default=None, metadata={"help": "with --mask-source segmenter: the segmenter's model.safetensors (default: "
+        default=None, metadata={"help": "with --mask-source auto or learned: the learned segmenter's model.safetensors (default: "
                                         "the shipped one)"})
     mask_offset_px: int = field(
         default=0,
@@ -93,18 +92,15 @@ def bench_mask(item: dict, source: str, offset_px: int, segmenter_weights: Optio
     the learned segmenter's or GrabCut's on its image; then offset) and its IoU with the
     GT mask."""
     from recon.image import read_image, read_mask
-    from recon.segment import grabcut_mask
 
     rgb, _ = read_image(item["image"])
     gt = read_mask(item["mask"], rgb.shape[:2])
     if source == "gt":
         m = gt
-    elif source == "grabcut":
-        m = grabcut_mask(rgb)
-    elif source == "segmenter":
-        from pifu.segmenter import segment_with, shipped_segmenter
+    elif source in MASK_SOURCES:
+        from pifu.digitize import segmenter_of
 
-        m = segment_with(shipped_segmenter(segmenter_weights), rgb).mask
+        m = segmenter_of(source, segmenter_weights)(rgb).mask
     else:
         raise InputError(f"mask_source: expected {', '.join(MASK_SOURCES)}, got {source!r}")
     m = offset_mask(m, offset_px)

@@ -299,27 +299,37 @@ def _scaled_camera(camera, f: float):
 
 @dataclass
 #: ``segmenter`` choices of :meth:`Reconstructor.field` (``recon digitize --segmenter``)
-SEGMENTERS = ("learned", "grabcut")
+SEGMENTERS = ("auto", "learned", "grabcut")
 
 
 def segmenter_of(name: str, weights: str | Path | None = None):
     """The ``segment`` callable :func:`recon.image.load_subject` runs on an image that
-    comes without a mask: the learned segmenter (loaded on first use, once per process)
-    or None for GrabCut."""
+    comes without a mask. ``learned``: :mod:`pifu.segmenter` (loaded on first use, once
+    per process); ``grabcut``: :func:`recon.segment.segment_person`; ``auto``: GrabCut
+    where it is reliable (a smooth backdrop explains most of the frame), else the
+    learned segmenter."""
+    from recon.segment import segment_person
+
     if name not in SEGMENTERS:
         raise InputError(f"segmenter: expected one of {list(SEGMENTERS)}, got {name!r}")
-    if weights is not None and name != "learned":
-        raise InputError(f"segmenter_weights: only the learned segmenter has weights, got {weights} with "
-                         f"--segmenter {name}")
+    if weights is not None and name == "grabcut":
+        raise InputError(f"segmenter_weights: GrabCut has no weights, got {weights} with --segmenter grabcut")
     if name == "grabcut":
-        return None
+        return segment_person
 
-    def segment(rgb: np.ndarray):
+    def learned(rgb: np.ndarray):
         from .segmenter import segment_with, shipped_segmenter
 
         return segment_with(shipped_segmenter(None if weights is None else Path(weights)), rgb)
 
-    return segment
+    if name == "learned":
+        return learned
+
+    def auto(rgb: np.ndarray):
+        plain = segment_person(rgb)
+        return plain if plain.plain_backdrop else learned(rgb)
+
+    return auto
 
 
 class Reconstructor:
@@ -356,7 +366,7 @@ class Reconstructor:
     def field(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
               subject_depth_m: float | None = None, subject_size_m: float = DEFAULT_SUBJECT_SIZE_M,
               max_image_pixels: int | None = MAX_IMAGE_PIXELS, output_frame: str = "upright",
-              save_mask: str | Path | None = None, segmenter: str = "learned",
+              save_mask: str | Path | None = None, segmenter: str = "auto",
               segmenter_weights: str | Path | None = None, **overrides) -> MethodField:
         """Image file → the field with its world transform and vertex colours, for
         :func:`recon.pipeline.field_to_mesh`. ``mask``: a mask file, or an (H, W) array of
@@ -365,8 +375,8 @@ class Reconstructor:
         ``max_image_pixels`` are refused). ``output_frame``: without a camera, "upright"
         or "image" (the module doc). ``save_mask``: write the mask used there (PNG at the
         file's size; rewritten if it exists). ``segmenter``: how an image without a mask
-        or matte is segmented, "learned" (:mod:`pifu.segmenter`, its weights
-        ``segmenter_weights`` or the shipped ones) or "grabcut" (:mod:`recon.segment`).
+        or matte is segmented (:func:`segmenter_of`; ``segmenter_weights``: the learned
+        segmenter's file, default the shipped one).
         ``overrides``: :meth:`settings`."""
         if output_frame not in OUTPUT_FRAMES:
             raise InputError(f"output_frame: expected one of {list(OUTPUT_FRAMES)}, got {output_frame!r}")

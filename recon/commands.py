@@ -123,10 +123,11 @@ class DigitizeCommand:
                           "never digitized themselves), else the alpha channel if it is a matte, else automatic "
                           "segmentation (--segmenter)"},
     )
-    segmenter: Literal["learned", "grabcut"] = field(
-        default="learned",
+    segmenter: Literal["auto", "learned", "grabcut"] = field(
+        default="auto",
         metadata={"help": "how an image without a mask or matte is segmented: learned (a small network trained on "
-                          "photo-like renders, shipped) or grabcut (classical, for a plain backdrop)"})
+                          "photo-like renders, shipped), grabcut (classical, reliable on a plain backdrop), or auto: "
+                          "grabcut where the backdrop is plain, else learned"})
     segmenter_weights: Optional[Path] = field(
         default=None, metadata={"help": "the learned segmenter's model.safetensors (default: the shipped one)"})
     save_mask: Optional[Path] = field(

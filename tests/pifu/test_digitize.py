@@ -336,7 +336,7 @@ def test_bench_masks_grow_shrink_and_segment(tiny_set):
     assert (thin <= gt).all() and iou == pytest.approx(thin.sum() / gt.sum()) and iou < 1
     cut, iou = bench_mask(it, "grabcut", 0)
     assert iou == pytest.approx((cut & gt).sum() / (cut | gt).sum())
-    with pytest.raises(InputError, match="mask_source: expected gt, segmenter, grabcut"):
+    with pytest.raises(InputError, match="mask_source: expected gt, auto, learned, grabcut"):
         bench_mask(it, "magic", 0)
 
 
@@ -482,7 +482,7 @@ def test_pifu_sample_layout_and_saved_masks(tmp_path, capsys, person_image, writ
     assert "the mask is the file" in capsys.readouterr().err
     write_image(tmp_path / "bob.png", img)
     assert main(["digitize", str(tmp_path / "bob.png"), "-o", str(tmp_path / "b.ply"), "--save-mask",
-                 str(tmp_path / "bob_used.png"), "--segmenter", "grabcut", *fast]) == 0
+                 str(tmp_path / "bob_used.png"), *fast]) == 0  # auto: GrabCut, as the backdrop is plain
     err = capsys.readouterr().err
     assert "found by automatic segmentation" in err and "likely reliable (a plain backdrop)" in err
     assert (tmp_path / "bob_used.png").is_file()

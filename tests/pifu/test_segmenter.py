@@ -142,7 +142,7 @@ def test_the_shipped_segmenter_finds_the_example_person(tmp_path, capsys):
     assert SHIPPED_SEGMENTER.is_file() and SHIPPED_SEGMENTER.stat().st_size < 10 * 2**20
     used = tmp_path / "used.png"
     assert main(["digitize", str(example / "rgb.png"), "-o", str(tmp_path / "m.ply"), "--save-mask", str(used),
-                 "--resolution", "32", "--no-colors"]) == 0
+                 "--segmenter", "learned", "--resolution", "32", "--no-colors"]) == 0
     assert "learned person segmenter" in capsys.readouterr().err
     gt = read_mask(example / "mask.png", (512, 512))
     assert mask_iou(read_mask(used, gt.shape), gt) > 0.95
