@@ -14,6 +14,7 @@ from recon.parallel import ExecutorConfig
 from .bench_compare import BenchCompareConfig
 from .bench_digitize import BenchDigitizeConfig
 from .bench_normals import BenchNormalsConfig
+from .bench_segment import BenchSegmentConfig
 from .bench_eval import BenchEvalConfig
 from .bench_video import BenchVideoConfig
 from .bench_video_curve import BenchVideoCurveConfig
@@ -229,6 +230,16 @@ class BenchNormalsCommand(BenchNormalsConfig):
         from .bench_normals import run_bench_normals
 
         return run_bench_normals(self)
+
+
+@dataclass
+class BenchSegmentCommand(BenchSegmentConfig):
+    """Benchmark the automatic segmenters on held-out views: mask IoU against the exact masks (JSON)."""
+
+    def main(self) -> int:
+        from .bench_segment import run_bench_segment
+
+        return run_bench_segment(self)
 
 
 @dataclass

@@ -297,7 +297,6 @@ def _scaled_camera(camera, f: float):
     return replace(camera, K=K, width=round(camera.width * f), height=round(camera.height * f))
 
 
-@dataclass
 #: ``segmenter`` choices of :meth:`Reconstructor.field` (``recon digitize --segmenter``)
 SEGMENTERS = ("auto", "learned", "grabcut")
 
@@ -332,6 +331,7 @@ def segmenter_of(name: str, weights: str | Path | None = None):
     return auto
 
 
+@dataclass
 class Reconstructor:
     """A loaded PIFu model, ready to digitize images (``pifu.load(checkpoint)``).
     ``inference`` is the model file's :class:`~pifu.config.InferenceConfig`, the

@@ -77,6 +77,8 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
                      "(JSON + chart)."),
         "normals": ("eval.commands:BenchNormalsCommand",
                     "Benchmark a front/back normal net on held-out views: mean angular error of each map (JSON)."),
+        "segment": ("eval.commands:BenchSegmentCommand",
+                    "Benchmark the automatic segmenters on held-out views: mask IoU against the exact masks (JSON)."),
         "video": ("eval.commands:BenchVideoCommand",
                   "Benchmark a video model's meshes and held-out renderings against GT, with the body and visual-hull "
                   "baselines (JSON)."),

@@ -90,6 +90,16 @@ def test_a_tiny_run_learns_to_segment_and_its_file_round_trips(tiny_set, tmp_pat
     log = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     vals = [r for r in log if r["event"] == "val"]
     assert vals[-1]["mask_iou"] > 0.8 and vals[-1]["mask_iou"] >= vals[0]["mask_iou"]
+    # the benchmark scores the same views by the same measure as the validation
+    assert main(["bench", "segment", "--views", str(tiny_set), "--image-resolution", "128", "--scans", "1",
+                 "--segmenters", "learned", "grabcut", "--segmenter-weights", str(run / "model.safetensors"),
+                 "--output-dir", str(tmp_path / "bench")]) == 0
+    bench = json.loads((tmp_path / "bench" / "bench_segment.json").read_text())
+    assert bench["images"] == 4 and set(bench["summary"]) == {"learned", "grabcut"}
+    assert bench["summary"]["learned"]["mask_iou"]["mean"] == pytest.approx(vals[-1]["mask_iou"], rel=1e-6)
+    assert bench["summary"]["grabcut"]["made_by"] == {"grabcut": 4}
+    assert main(["bench", "segment", "--views", str(tiny_set), "--segmenters", "magic", "--output-dir",
+                 str(tmp_path / "b2")]) == 2
     net, info = load_segmenter(run / "model.safetensors")
     assert info["step"] == 40 and net.cfg.input_side == 128 and not net.training
     copy = save_segmenter(tmp_path / "copy.safetensors", net, {"note": 1})
