@@ -17,6 +17,7 @@ import functools
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import torch
@@ -55,6 +56,9 @@ class SegmenterTrainConfig:
     lr_decay_at: tuple[float, ...] = field(default=(0.7, 0.9), metadata={"help": "fractions of the run where the rate "
                                                                                  "drops x0.1"})
     val_scans: int = field(default=2, metadata={"help": "scans of DATA held out for validation (the last by name)"})
+    init_weights: Optional[Path] = field(
+        default=None, metadata={"help": "start from this segmenter's weights (a model.safetensors of the same "
+                                        "network) instead of random ones: training continued with a new schedule"})
     augment: SegmenterAugment = field(default_factory=SegmenterAugment)
 
     def validate(self) -> None:
@@ -162,6 +166,17 @@ class SegmenterTask:
         from .segmenter import PersonSegmenter
 
         return PersonSegmenter(self.net_cfg)
+
+    def init_weights(self, model) -> None:
+        from .segmenter import load_segmenter
+
+        if self.cfg.init_weights is None:
+            return
+        init, _ = load_segmenter(self.cfg.init_weights)
+        if asdict(init.cfg) != asdict(self.net_cfg):
+            raise InputError(f"init_weights {self.cfg.init_weights}: a segmenter of another shape ({asdict(init.cfg)}; "
+                             f"this run builds {asdict(self.net_cfg)})")
+        model.load_state_dict(init.state_dict())
 
     def build_optimizer(self, model):
         return torch.optim.Adam(model.parameters(), lr=self.cfg.lr)
