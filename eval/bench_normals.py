@@ -5,7 +5,8 @@ Each view of a held-out single-image set is cropped as the net was trained to se
 compared with the exact normals of the scan along each pixel's ray
 (:func:`pifu.data.front_back_maps`) where the ray meets the scan: the mean angle in
 degrees of the front and of the back map, per view and over the set, and the seconds
-per image. Photo-like (perspective) views are taken as weak perspective, as
+per image; beside it, in the same run, the error of normals that all face the camera
+(front) or away from it (back), as a flat board's would. Photo-like (perspective) views are taken as weak perspective, as
 digitization takes them, so their targets are the weak-perspective ones. Writes
 ``bench_normals.json``.
 """
@@ -48,6 +49,10 @@ def run_bench_normals(cmd: BenchNormalsConfig) -> int:
         raise InputError(f"scans: expected at least 1, got {cmd.scans}")
     names = sorted({v.scan for v in list_views(cmd.views, size)})
     ds = SingleImageDataset(cmd.views, size, margin, None, None, scans=names[:cmd.scans], normal_map_size=size)
+    # the baseline: every surface faces the camera (front) or away from it (back), the
+    # normals a flat board would have; what a net must beat to have learnt any shape
+    facing = torch.zeros(1, 6, size, size)
+    facing[:, 2], facing[:, 5] = -1.0, 1.0
     rows = []
     for i, view in enumerate(ds.views):
         item = ds.item(i, 0)
@@ -57,21 +62,27 @@ def run_bench_normals(cmd: BenchNormalsConfig) -> int:
             pred = net(item["image"][None])
         seconds = time.perf_counter() - t0
         err = angular_error_deg(pred, item["normals"][None], valid)[0]
+        base = angular_error_deg(facing, item["normals"][None], valid)[0]
         rows.append({"scan": view.scan, "view": view.view, "front_angle_deg": float(err[0]),
-                     "back_angle_deg": float(err[1]), "seconds": seconds})
+                     "back_angle_deg": float(err[1]), "baseline_front_angle_deg": float(base[0]),
+                     "baseline_back_angle_deg": float(base[1]), "seconds": seconds})
 
     def stat(key):
         vals = [r[key] for r in rows]
         return {"mean": statistics.mean(vals), "median": statistics.median(vals)}
 
     summary = {"images": len(rows), "scans": len({r["scan"] for r in rows}), "front_angle_deg": stat("front_angle_deg"),
-               "back_angle_deg": stat("back_angle_deg"), "seconds_per_image": stat("seconds")}
+               "back_angle_deg": stat("back_angle_deg"), "seconds_per_image": stat("seconds"),
+               "baseline_facing_camera": {"front_angle_deg": stat("baseline_front_angle_deg"),
+                                          "back_angle_deg": stat("baseline_back_angle_deg")}}
     record = {"benchmark": "recon bench normals", "checkpoint": str(cmd.checkpoint), "checkpoint_info": info,
               "views": str(cmd.views), "image_size": size, "summary": summary, "rows": rows}
     prepare_output_folder(cmd.output_dir)
     write_json(record, json_path, force=cmd.force)
     print(f"{len(rows)} views of {summary['scans']} held-out scans: front {summary['front_angle_deg']['mean']:.1f}°, "
-          f"back {summary['back_angle_deg']['mean']:.1f}° mean angular error; "
+          f"back {summary['back_angle_deg']['mean']:.1f}° mean angular error (facing the camera: "
+          f"{summary['baseline_facing_camera']['front_angle_deg']['mean']:.1f}° / "
+          f"{summary['baseline_facing_camera']['back_angle_deg']['mean']:.1f}°); "
           f"{summary['seconds_per_image']['median'] * 1000:.0f} ms per image (median)")
     print(f"wrote {json_path}")
     return 0

@@ -103,6 +103,8 @@ def test_a_tiny_run_learns_the_normals_and_saves_a_model(tiny_set, tmp_path):
     bench = json.loads((tmp_path / "bench" / "bench_normals.json").read_text())
     assert bench["summary"]["images"] == 4 and len(bench["rows"]) == 4
     assert bench["summary"]["front_angle_deg"]["mean"] == pytest.approx(scores["front_angle_deg"], rel=1e-4)
+    base = bench["summary"]["baseline_facing_camera"]
+    assert 0 < base["front_angle_deg"]["mean"] < 90 and 0 < base["back_angle_deg"]["mean"] < 90
     (tmp_path / "bad.safetensors").write_bytes(b"not a model")
     with pytest.raises(InputError, match="not a readable safetensors model file"):
         load_normal_net(tmp_path / "bad.safetensors")
