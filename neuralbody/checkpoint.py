@@ -8,7 +8,6 @@ from pathlib import Path
 
 import torch
 
-from recon.configdict import dataclass_from_dict
 from recon.errors import InputError
 from recon.modelfile import load_weights, read_model_file, write_model_file
 
@@ -39,9 +38,5 @@ def load_model(path: Path, device: str | torch.device = "cpu"):
     if not (0 < vertices <= 10**7 and 0 < frames <= 10**6):
         raise InputError(f"{file.where}: expected 1 to 10^7 vertices and 1 to 10^6 frames, got {vertices} "
                          f"and {frames}")
-    cfg = dataclass_from_dict(NeuralBodyConfig, rec["config"], f"{file.where}: config")
-    try:
-        cfg.validate()
-    except InputError as e:
-        raise InputError(f"{file.where}: config: {e}") from None
+    cfg = file.config(NeuralBodyConfig)
     return load_weights(lambda: NeuralBody(cfg, vertices, frames), file, device), info

@@ -167,18 +167,13 @@ def save_normal_net(path: Path, model, info: dict | None = None) -> Path:
 def load_normal_net(path: Path, device: str | torch.device = "cpu"):
     """``(NormalNet in eval mode, info)`` from a file :func:`save_normal_net` wrote;
     refuses other formats and weights that do not fit their config."""
-    from recon.configdict import dataclass_from_dict
     from recon.modelfile import load_weights, read_model_file
 
     from .normals import NormalNet, NormalNetConfig
 
     file = read_model_file(path, NORMAL_MODEL_FORMAT, ("config",), what="normal net",
                            expected="model.safetensors as `recon train normals` writes it")
-    cfg = dataclass_from_dict(NormalNetConfig, file.records["config"], f"{file.where}: config")
-    try:
-        cfg.validate()
-    except InputError as e:
-        raise InputError(f"{file.where}: config: {e}") from None
+    cfg = file.config(NormalNetConfig)
     return load_weights(lambda: NormalNet(cfg), file, device), dict(file.records.get("info", {}))
 
 

@@ -197,16 +197,11 @@ def save_segmenter(path: Path, net: PersonSegmenter, info: dict | None = None) -
 
 def load_segmenter(path: Path, device: str | torch.device = "cpu") -> tuple[PersonSegmenter, dict]:
     """``(segmenter in eval mode, info)`` from a file :func:`save_segmenter` wrote."""
-    from recon.configdict import dataclass_from_dict
     from recon.modelfile import load_weights, read_model_file
 
     file = read_model_file(path, SEGMENTER_FORMAT, ("config",), what="segmenter",
                            expected="model.safetensors as `recon train segmenter` writes it")
-    cfg = dataclass_from_dict(SegmenterConfig, file.records["config"], f"{file.where}: config")
-    try:
-        cfg.validate()
-    except InputError as e:
-        raise InputError(f"{file.where}: config: {e}") from None
+    cfg = file.config(SegmenterConfig)
     return load_weights(lambda: PersonSegmenter(cfg), file, device), dict(file.records.get("info", {}))
 
 

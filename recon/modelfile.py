@@ -53,6 +53,18 @@ class ModelFile:
     def state(self) -> dict:
         return {k: self._handle.get_tensor(k) for k in self._handle.keys()}
 
+    def config(self, cls: type, key: str = "config"):
+        """Record ``key`` as the dataclass ``cls`` (unknown, missing or mistyped keys
+        refused), validated: errors name the file and the record."""
+        from .configdict import dataclass_from_dict
+
+        cfg = dataclass_from_dict(cls, self.records[key], f"{self.where}: {key}")
+        try:
+            cfg.validate()
+        except InputError as e:
+            raise InputError(f"{self.where}: {key}: {e}") from None
+        return cfg
+
 
 def read_model_file(path: Path, fmt: str, required: tuple[str, ...], *, what: str = "checkpoint",
                     expected: str = "") -> ModelFile:
