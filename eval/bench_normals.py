@@ -17,14 +17,16 @@ import statistics
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Optional
 
 __all__ = ["BenchNormalsConfig", "run_bench_normals"]
 
 
 @dataclass
 class BenchNormalsConfig:
-    checkpoint: Path = field(metadata={"help": "a normal net (recon train normals: model.safetensors)",
-                                       "positional": True})
+    checkpoint: Optional[Path] = field(
+        default=None, metadata={"help": "a normal net (recon train normals: model.safetensors; default: the shipped "
+                                        "one)"})
     views: Path = field(default=Path("data/pifu/heldout_views"),
                         metadata={"help": "held-out single-image set (scans never trained on)"})
     scans: int = field(default=20, metadata={"help": "held-out scans to use (first N by name)"})
@@ -75,7 +77,9 @@ def run_bench_normals(cmd: BenchNormalsConfig) -> int:
                "back_angle_deg": stat("back_angle_deg"), "seconds_per_image": stat("seconds"),
                "baseline_facing_camera": {"front_angle_deg": stat("baseline_front_angle_deg"),
                                           "back_angle_deg": stat("baseline_back_angle_deg")}}
-    record = {"benchmark": "recon bench normals", "checkpoint": str(cmd.checkpoint), "checkpoint_info": info,
+    from pifu.normals_training import SHIPPED_NORMAL_NET
+
+    record = {"benchmark": "recon bench normals", "checkpoint": str(cmd.checkpoint or SHIPPED_NORMAL_NET), "checkpoint_info": info,
               "views": str(cmd.views), "image_size": size, "summary": summary, "rows": rows}
     prepare_output_folder(cmd.output_dir)
     write_json(record, json_path, force=cmd.force)

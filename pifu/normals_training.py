@@ -26,9 +26,11 @@ from recon.train.config import TrainerConfig
 from .data import AugmentConfig
 
 __all__ = ["NormalTrainConfig", "NormalTask", "train", "save_normal_net", "load_normal_net", "NORMAL_MODEL_FORMAT",
-           "main"]
+           "SHIPPED_NORMAL_NET", "main"]
 
 NORMAL_MODEL_FORMAT = "recon-pifu-normals/1"
+#: The shipped small normal net (``recon recipe normals-small``: 1,500 steps at 256²).
+SHIPPED_NORMAL_NET = Path(__file__).parent / "weights" / "normals_small.safetensors"
 
 
 @dataclass
@@ -164,14 +166,14 @@ def save_normal_net(path: Path, model, info: dict | None = None) -> Path:
     return write_model_file(path, model, NORMAL_MODEL_FORMAT, {"config": asdict(model.cfg), "info": info or {}})
 
 
-def load_normal_net(path: Path, device: str | torch.device = "cpu"):
-    """``(NormalNet in eval mode, info)`` from a file :func:`save_normal_net` wrote;
-    refuses other formats and weights that do not fit their config."""
+def load_normal_net(path: Path | None = None, device: str | torch.device = "cpu"):
+    """``(NormalNet in eval mode, info)`` from a file :func:`save_normal_net` wrote (None:
+    the shipped one); refuses other formats and weights that do not fit their config."""
     from recon.modelfile import load_weights, read_model_file
 
     from .normals import NormalNet, NormalNetConfig
 
-    file = read_model_file(path, NORMAL_MODEL_FORMAT, ("config",), what="normal net",
+    file = read_model_file(SHIPPED_NORMAL_NET if path is None else path, NORMAL_MODEL_FORMAT, ("config",), what="normal net",
                            expected="model.safetensors as `recon train normals` writes it")
     cfg = file.config(NormalNetConfig)
     return load_weights(lambda: NormalNet(cfg), file, device), dict(file.records.get("info", {}))

@@ -98,13 +98,18 @@ def test_a_tiny_run_learns_the_normals_and_saves_a_model(tiny_set, tmp_path):
     net, info = load_normal_net(run / "model.safetensors")
     assert info["step"] == 30 and info["image_size"] == 64 and net.cfg.name == "small"
     # the benchmark scores the same views the validation saw, by the same measure
-    assert main(["bench", "normals", str(run / "model.safetensors"), "--views", str(tiny_set), "--output-dir",
+    assert main(["bench", "normals", "--checkpoint", str(run / "model.safetensors"), "--views", str(tiny_set), "--output-dir",
                  str(tmp_path / "bench")]) == 0
     bench = json.loads((tmp_path / "bench" / "bench_normals.json").read_text())
     assert bench["summary"]["images"] == 4 and len(bench["rows"]) == 4
     assert bench["summary"]["front_angle_deg"]["mean"] == pytest.approx(scores["front_angle_deg"], rel=1e-4)
     base = bench["summary"]["baseline_facing_camera"]
     assert 0 < base["front_angle_deg"]["mean"] < 90 and 0 < base["back_angle_deg"]["mean"] < 90
+    shipped, shipped_info = load_normal_net()  # the shipped net: trained by the recipe, small
+    from pifu.normals_training import SHIPPED_NORMAL_NET
+
+    assert shipped.cfg.name == "small" and shipped_info["image_size"] == 256
+    assert SHIPPED_NORMAL_NET.stat().st_size < 10 * 2**20
     (tmp_path / "bad.safetensors").write_bytes(b"not a model")
     with pytest.raises(InputError, match="not a readable safetensors model file"):
         load_normal_net(tmp_path / "bad.safetensors")
