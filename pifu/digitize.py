@@ -68,7 +68,7 @@ from .image import crop_square, subject_box, to_network_input
 from .model import PixelAlignedIF
 
 __all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "image_camera", "segmenter_of",
-           "SEGMENTERS", "DEFAULT_SUBJECT_SIZE_M",
+           "SEGMENTERS", "AUTO_AGREEMENT_IOU", "DEFAULT_SUBJECT_SIZE_M",
            "FILL_GRID", "FILL_DEPTHS", "CARVE_EDGE_M"]
 
 #: Width (m) of the carve's soft edge: occupancy is multiplied by ``sigmoid(c / CARVE_EDGE_M)``
@@ -299,14 +299,19 @@ def _scaled_camera(camera, f: float):
 
 #: ``segmenter`` choices of :meth:`Reconstructor.field` (``recon digitize --segmenter``)
 SEGMENTERS = ("auto", "learned", "grabcut")
+#: ``auto`` keeps GrabCut's mask when the learned segmenter's agrees with it this well.
+#: On the held-out views (docs/BENCHMARKS.md, "Masks") 0.6 to 0.9 all keep GrabCut on
+#: the clean views it segments well and never on the cluttered ones; 0.7 leaves a margin.
+AUTO_AGREEMENT_IOU = 0.7
 
 
 def segmenter_of(name: str, weights: str | Path | None = None):
     """The ``segment`` callable :func:`recon.image.load_subject` runs on an image that
     comes without a mask. ``learned``: :mod:`pifu.segmenter` (loaded on first use, once
-    per process); ``grabcut``: :func:`recon.segment.segment_person`; ``auto``: GrabCut
-    where it is reliable (a smooth backdrop explains most of the frame), else the
-    learned segmenter."""
+    per process); ``grabcut``: :func:`recon.segment.segment_person`; ``auto``: both,
+    and GrabCut's mask where the learned one agrees with it (IoU at least
+    :data:`AUTO_AGREEMENT_IOU`: its edges follow the image more closely), else the
+    learned one (GrabCut has taken clutter for the person)."""
     from recon.segment import segment_person
 
     if name not in SEGMENTERS:
@@ -325,8 +330,16 @@ def segmenter_of(name: str, weights: str | Path | None = None):
         return learned
 
     def auto(rgb: np.ndarray):
-        plain = segment_person(rgb)
-        return plain if plain.plain_backdrop else learned(rgb)
+        from .segmenter import mask_iou
+
+        net, cut = learned(rgb), segment_person(rgb)
+        agreement = mask_iou(net.mask, cut.mask)
+        if agreement >= AUTO_AGREEMENT_IOU:
+            cut.chosen_by = f"which the learned segmenter's mask agrees with (IoU {agreement:.2f}; --segmenter auto)"
+            return cut
+        net.chosen_by = (f"as GrabCut's mask disagrees with it (IoU {agreement:.2f} < {AUTO_AGREEMENT_IOU:g}: "
+                         "clutter taken for the person; --segmenter auto)")
+        return net
 
     return auto
 

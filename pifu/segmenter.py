@@ -134,10 +134,12 @@ class NetSegmentation:
     uncertain_share: float  # pixels with 0.1 < p < 0.9, over the mask's area
     components: int  # connected components of p > 0.5 before the largest was kept
     source: str = "segmenter"
+    chosen_by: str = ""  # when a rule chose this mask among several (digitize --segmenter auto): why
 
     def describe(self) -> str:
+        why = f", {self.chosen_by}" if self.chosen_by else ""
         return (f"the learned person segmenter ({100 * self.uncertain_share:.1f} % of the mask's area is uncertain; "
-                f"{self.components} region{'s' if self.components != 1 else ''} found, the largest kept)")
+                f"{self.components} region{'s' if self.components != 1 else ''} found, the largest kept){why}")
 
     def confidence(self) -> str:
         if not self.mask.any():
@@ -148,7 +150,8 @@ class NetSegmentation:
                 "person it has not learnt); save the mask with --save-mask and look")
 
     def record(self) -> dict:
-        return {"segmenter": "learned", "uncertain_share": self.uncertain_share, "components": self.components}
+        return {"segmenter": "learned", "uncertain_share": self.uncertain_share, "components": self.components,
+                "chosen_by": self.chosen_by or None}
 
 
 def _largest_filled(fg: np.ndarray) -> tuple[np.ndarray, int]:

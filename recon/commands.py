@@ -127,7 +127,7 @@ class DigitizeCommand:
         default="auto",
         metadata={"help": "how an image without a mask or matte is segmented: learned (a small network trained on "
                           "photo-like renders, shipped), grabcut (classical, reliable on a plain backdrop), or auto: "
-                          "grabcut where the backdrop is plain, else learned"})
+                          "both, GrabCut's mask where the learned one agrees with it, else the learned one"})
     segmenter_weights: Optional[Path] = field(
         default=None, metadata={"help": "the learned segmenter's model.safetensors (default: the shipped one)"})
     save_mask: Optional[Path] = field(

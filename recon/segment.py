@@ -56,6 +56,7 @@ class Segmentation:
     backdrop_explained: float  # fraction of the frame the smooth backdrop explains
     threshold: float  # colour distance above which a pixel seeded the foreground
     source: str = "grabcut"  # the mask_source of an image segmented so (recon.image.LoadedImage)
+    chosen_by: str = ""  # when a rule chose this mask among several (digitize --segmenter auto): why
 
     @property
     def plain_backdrop(self) -> bool:
@@ -76,13 +77,14 @@ class Segmentation:
     def record(self) -> dict:
         """What a run's stats keep of it."""
         return {"segmenter": "grabcut", "seed": self.seed, "backdrop_explained": self.backdrop_explained,
-                "threshold": self.threshold}
+                "threshold": self.threshold, "chosen_by": self.chosen_by or None}
 
     def describe(self) -> str:
+        why = f", {self.chosen_by}" if self.chosen_by else ""
         if self.seed == "centred box":
-            return "GrabCut seeded by a centred box (every pixel stood out from the background model)"
+            return f"GrabCut seeded by a centred box (every pixel stood out from the background model){why}"
         return (f"GrabCut seeded by the {self.seed} (the smooth backdrop explains {100 * self.backdrop_explained:.0f} % "
-                f"of the frame; threshold {self.threshold:.3f})")
+                f"of the frame; threshold {self.threshold:.3f}){why}")
 
 
 def _centred_rect(shape: tuple[int, int], box_fraction: float) -> tuple[int, int, int, int]:

@@ -482,7 +482,7 @@ def test_pifu_sample_layout_and_saved_masks(tmp_path, capsys, person_image, writ
     assert "the mask is the file" in capsys.readouterr().err
     write_image(tmp_path / "bob.png", img)
     assert main(["digitize", str(tmp_path / "bob.png"), "-o", str(tmp_path / "b.ply"), "--save-mask",
-                 str(tmp_path / "bob_used.png"), *fast]) == 0  # auto: GrabCut, as the backdrop is plain
+                 str(tmp_path / "bob_used.png"), "--segmenter", "grabcut", *fast]) == 0
     err = capsys.readouterr().err
     assert "found by automatic segmentation" in err and "likely reliable (a plain backdrop)" in err
     assert (tmp_path / "bob_used.png").is_file()

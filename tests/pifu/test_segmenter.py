@@ -156,3 +156,32 @@ def test_the_shipped_segmenter_finds_the_example_person(tmp_path, capsys):
     assert "learned person segmenter" in capsys.readouterr().err
     gt = read_mask(example / "mask.png", (512, 512))
     assert mask_iou(read_mask(used, gt.shape), gt) > 0.95
+
+
+def test_auto_keeps_grabcut_where_the_learned_mask_agrees_and_the_learned_one_elsewhere(monkeypatch):
+    import pifu.segmenter
+    import recon.segment
+    from pifu.digitize import segmenter_of
+    from recon.segment import Segmentation
+
+    net = _RedIsPerson(SegmenterConfig(base_channels=2, levels=2, head_channels=2, input_side=64)).eval()
+    monkeypatch.setattr(pifu.segmenter, "shipped_segmenter", lambda path=None: net)
+    rgb = np.zeros((120, 90, 3), np.float32)
+    rgb[20:100, 30:60, 0] = 1.0
+    truth = rgb[..., 0] > 0.5
+    cut = truth.copy()
+    cut[20:24] = False  # GrabCut's mask: nearly the learned one, its own edges
+    monkeypatch.setattr(recon.segment, "segment_person", lambda image: Segmentation(cut.copy(), "frame colours", 0.1, 0.06))
+    seg = segmenter_of("auto")(rgb)
+    assert seg.source == "grabcut" and (seg.mask == cut).all() and "agrees" in seg.describe()
+    assert seg.record()["chosen_by"].startswith("which the learned")
+    clutter = np.zeros_like(truth)
+    clutter[:, :20] = True  # GrabCut took a strip of clutter for the person
+    monkeypatch.setattr(recon.segment, "segment_person", lambda image: Segmentation(clutter.copy(), "frame colours", 0.1, 0.06))
+    seg = segmenter_of("auto")(rgb)
+    assert seg.source == "segmenter" and mask_iou(seg.mask, truth) > 0.95 and "disagrees" in seg.describe()
+    assert segmenter_of("grabcut") is recon.segment.segment_person
+    with pytest.raises(InputError, match="segmenter: expected one of"):
+        segmenter_of("magic")
+    with pytest.raises(InputError, match="GrabCut has no weights"):
+        segmenter_of("grabcut", "w.safetensors")
