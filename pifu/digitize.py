@@ -300,8 +300,9 @@ def _scaled_camera(camera, f: float):
 #: ``segmenter`` choices of :meth:`Reconstructor.field` (``recon digitize --segmenter``)
 SEGMENTERS = ("auto", "learned", "grabcut")
 #: ``auto`` keeps GrabCut's mask when the learned segmenter's agrees with it this well.
-#: On the held-out views (docs/BENCHMARKS.md, "Masks") 0.6 to 0.9 all keep GrabCut on
-#: the clean views it segments well and never on the cluttered ones; 0.7 leaves a margin.
+#: Chosen on the held-out views (docs/BENCHMARKS.md, "Masks"): from 0.7 to 0.9 it never
+#: keeps GrabCut on a photo-like view (0.6 kept one, a worse one); 0.7 keeps it on 77 of
+#: the 80 clean views (mean IoU 0.985, GrabCut alone 0.993).
 AUTO_AGREEMENT_IOU = 0.7
 
 
