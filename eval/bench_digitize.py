@@ -54,8 +54,8 @@ class BenchDigitizeConfig:
                           "segmentation of the image as recon digitize --segmenter makes it (auto: its default)"},
     )
     segmenter_weights: Optional[Path] = field(
-        default=None, metadata={"help": "with --mask-source auto or learned: the learned segmenter's model.safetensors (default: "
-                                        "the shipped one)"})
+        default=None, metadata={"help": "with --mask-source auto or learned: the learned segmenter's "
+                                        "model.safetensors (default: the shipped one)"})
     mask_offset_px: int = field(
         default=0,
         metadata={"help": "grow (> 0) or shrink (< 0) that mask by this many pixels of the fed image (a disk), to "
@@ -266,7 +266,8 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
     depth = photo_depth(it)  # a perspective (photo-like) view: the subject's depth, for weak perspective
     plain = cmd.mask_source == "gt" and cmd.mask_offset_px == 0
     t_mask = time.perf_counter()  # GrabCut's seconds are not in the digitize record's: the mask is passed in
-    mask, mask_iou = (it["mask"], 1.0) if plain else bench_mask(it, cmd.mask_source, cmd.mask_offset_px, cmd.segmenter_weights)
+    mask, mask_iou = ((it["mask"], 1.0) if plain
+                      else bench_mask(it, cmd.mask_source, cmd.mask_offset_px, cmd.segmenter_weights))
     t_mask = time.perf_counter() - t_mask
     rows, inference = [], None
     for dense in [False] + ([True] if k < cmd.dense_images else []):

@@ -45,7 +45,7 @@ __all__ = [
 
 
 #: A smooth backdrop that explains at least this share of the frame makes GrabCut's mask
-#: reliable (held-out clean renders: mask IoU 0.993).
+#: reliable (on the held-out clean renders the masks it calls so average IoU 0.99).
 RELIABLE_BACKDROP_EXPLAINED = 0.6
 
 
