@@ -309,7 +309,12 @@ def train(task: TrainTask, cfg: TrainerConfig) -> dict:
         torch.cuda.set_device(device)
     rank, world, dist, created = _dist_setup(device)
     try:
-        return _train(task, cfg, device, rank, world, dist)
+        result = _train(task, cfg, device, rank, world, dist)
+        if created and dist.is_initialized():
+            # every rank is done before any tears the group down: a rank that destroys it
+            # while another still talks to it aborts the process (gloo: "terminate called")
+            dist.barrier()
+        return result
     finally:
         if created and dist.is_initialized():
             dist.destroy_process_group()
