@@ -56,6 +56,11 @@ class BenchDigitizeConfig:
     segmenter_weights: Optional[Path] = field(
         default=None, metadata={"help": "with --mask-source auto or learned: the learned segmenter's "
                                         "model.safetensors (default: the shipped one)"})
+    normal_source: Literal["predicted", "gt"] = field(
+        default="predicted",
+        metadata={"help": "for a model that reads normal maps: the normal net's (as recon digitize gives them) or "
+                          "the scan's true normals along each pixel's ray (the upper bound of PIFuHD's Table 1)"},
+    )
     mask_offset_px: int = field(
         default=0,
         metadata={"help": "grow (> 0) or shrink (< 0) that mask by this many pixels of the fed image (a disk), to "
@@ -172,8 +177,13 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     den = [r for r in rows if r["mode"] == "dense"]
 
     def stat(rs, key):
-        vals = [r[key] for r in rs if r[key] is not None]
-        return {"mean": float(np.mean(vals)), "median": float(statistics.median(vals))} if vals else None
+        """Mean, median and the mean's standard error over the images (Table 1's error bars)."""
+        vals = [r[key] if not callable(key) else key(r) for r in rs]
+        vals = [v for v in vals if v is not None]
+        if not vals:
+            return None
+        sem = float(np.std(vals, ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else None
+        return {"mean": float(np.mean(vals)), "median": float(statistics.median(vals)), "sem": sem}
 
     summary = {
         "images": len(ada),
@@ -181,6 +191,8 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "chamfer_cm": stat(ada, "chamfer_cm"),
         "p2s_cm": stat(ada, "p2s_cm"),
         "normal": stat(ada, "normal"),
+        "normal_angle_deg": stat(ada, "normal_angle_deg"),
+        "fscore": {t: stat(ada, lambda r, t=t: r["fscore"].get(t)) for t in (ada[0]["fscore"] if ada else {})},
         "iou": stat(ada, "iou"),
         "mask_iou": stat(ada, "mask_iou"),  # of the mask digitized with, against the GT mask
         "seconds_per_image": stat(ada, "seconds"),
@@ -214,6 +226,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "inference": inference,
         "mask_source": cmd.mask_source,
         "mask_offset_px": cmd.mask_offset_px,
+        "normal_source": cmd.normal_source,
         "image_resolution": cmd.image_resolution,
         "machine": {"cpu": platform.processor() or platform.machine(), "device": cmd.device},
         "workers": cmd.workers, "backend": cmd.executor.backend,
@@ -270,11 +283,12 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
                       else bench_mask(it, cmd.mask_source, cmd.mask_offset_px, cmd.segmenter_weights))
     t_mask = time.perf_counter() - t_mask
     rows, inference = [], None
+    normal_maps = _true_normals(str(it["gt"])) if cmd.normal_source == "gt" else None
     for dense in [False] + ([True] if k < cmd.dense_images else []):
         result = rec.digitize(it["image"], mask, cam,
                               extract=ExtractConfig(resolution=cmd.resolution, dense=dense,
                                                     interpolation=cmd.interpolation), post=cmd.post, colors=False,
-                              subject_depth_m=depth, **cmd.surface.as_kwargs())
+                              subject_depth_m=depth, normal_maps=normal_maps, **cmd.surface.as_kwargs())
         mesh, record = result.mesh, result.record
         m = evaluate_meshes(mesh, _gt_mesh(str(it["gt"])), EvalConfig())
         if cmd.keep_meshes and not dense:
@@ -293,6 +307,16 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
             "components_removed": _components_removed(record),
         })
     return k, rows, inference
+
+
+def _true_normals(gt_path: str):
+    """``(frame, size) -> (6, size, size)``: the scan's front and back normals along each
+    pixel's ray of the network's crop (:func:`pifu.data.front_back_maps`)."""
+    from pifu.data import front_back_maps
+    from recon.meshquery import MeshQuery
+
+    query = MeshQuery.from_trimesh(_gt_mesh(gt_path), name=gt_path)
+    return lambda frame, size: front_back_maps(query, frame, size)[1]
 
 
 def _components_removed(record: dict) -> int | None:

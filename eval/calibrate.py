@@ -65,7 +65,6 @@ class CalibrateConfig:
 
 def run_calibrate(cmd: CalibrateConfig) -> int:
     import pifu
-    from pifu.checkpoint import save_model
     from pifu.config import InferenceConfig
     from recon.io import check_output_path, write_json
     from recon.single_image_set import list_views
@@ -119,8 +118,7 @@ def run_calibrate(cmd: CalibrateConfig) -> int:
     write_json(record, cmd.output, force=cmd.force)
     print(f"best {_describe(chosen)} (Chamfer {best['chamfer_cm_mean']:.3f} cm); wrote {cmd.output}")
     if cmd.output_model is not None:
-        save_model(cmd.output_model, rec.model, rec.config, inference=chosen,
-                   info={**rec.info, "calibration": calibration})
+        rec.save(cmd.output_model, inference=chosen, info={**rec.info, "calibration": calibration})
         print(f"wrote {cmd.output_model} with {_describe(chosen)}")
     return 0
 

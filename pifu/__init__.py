@@ -62,12 +62,18 @@ def train(cfg: TrainConfig) -> dict:
 
 def load(checkpoint=None, device="cpu"):
     """A :class:`~pifu.digitize.Reconstructor` of ``checkpoint`` (a model.safetensors),
-    or of the shipped small model when None."""
+    or of the shipped small model when None; a PIFuHD model file loads as
+    :func:`pifu.hd.load` loads it (the same interface), so calibration and benches take either."""
     from recon.errors import InputError
 
     from .digitize import load as _load
+    from .hd.checkpoint import is_hd_model_file
 
     path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
     if checkpoint is None and not path.is_file():
         raise InputError(f"the shipped checkpoint {path} is missing; pass --checkpoint (a model.safetensors)")
+    if is_hd_model_file(path):
+        from .hd import load as load_hd
+
+        return load_hd(path, device)
     return _load(path, device)

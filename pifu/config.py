@@ -21,13 +21,18 @@ __all__ = [
     "InferenceConfig",
     "NAMED_CONFIGS",
     "named_config",
+    "same_but_normals",
     "config_to_dict",
     "config_from_dict",
     "inference_from_dict",
     "CONFIG_FORMAT",
+    "READABLE_FORMATS",
 ]
 
-CONFIG_FORMAT = "recon-pifu-config/5"
+CONFIG_FORMAT = "recon-pifu-config/6"
+#: Earlier formats :func:`config_from_dict` still reads, with the fields they lack at
+#: their defaults (/5: no ``normal_maps``, so an RGB-only model, as it was).
+READABLE_FORMATS = {"recon-pifu-config/5": {"normal_maps": False}}
 
 
 @dataclass
@@ -109,6 +114,11 @@ class PifuConfig:
         default=1.1,
         metadata={"help": "crop size = margin x the subject's larger mask side (as the synthetic views are framed)"},
     )
+    normal_maps: bool = field(
+        default=False,
+        metadata={"help": "the encoder also sees front and back normal maps of the subject (PIFuHD: 9 input channels, "
+                          "RGB then front xyz then back xyz; pifu.normals predicts them)"},
+    )
 
     def validate(self) -> None:
         if self.image_size < 32 or self.image_size % (8 * self.encoder.downsample):
@@ -123,6 +133,11 @@ class PifuConfig:
             raise InputError(f"margin: expected a factor >= 1 around the subject, got {self.margin}")
         self.encoder.validate()
         self.head.validate()
+
+    @property
+    def in_channels(self) -> int:
+        """Channels of the encoder's input: RGB, and the two normal maps with ``normal_maps``."""
+        return 3 + (6 if self.normal_maps else 0)
 
     @property
     def feature_dim(self) -> int:
@@ -188,17 +203,34 @@ def _small() -> PifuConfig:
     )
 
 
-NAMED_CONFIGS = {"paper": PifuConfig, "small": _small}
+def _small_normals() -> PifuConfig:
+    return dataclasses.replace(_small(), name="small-normals", normal_maps=True)
+
+
+def _paper_normals() -> PifuConfig:
+    return PifuConfig(name="paper-normals", normal_maps=True)
+
+
+NAMED_CONFIGS = {"paper": PifuConfig, "small": _small, "paper-normals": _paper_normals, "small-normals": _small_normals}
 
 
 def named_config(name: str) -> PifuConfig:
-    """``"paper"`` (PIFu's size, about 15.6 M parameters) or ``"small"`` (trains on a
-    CPU; with depth maps)."""
+    """``"paper"`` (PIFu's size, about 15.6 M parameters), ``"small"`` (trains on a CPU;
+    with depth maps), and each of them with normal maps (``"paper-normals"``, PIFuHD's
+    coarse level; ``"small-normals"``)."""
     if name not in NAMED_CONFIGS:
         raise InputError(f"config: expected one of {sorted(NAMED_CONFIGS)}, got {name!r}")
     cfg = NAMED_CONFIGS[name]()
     cfg.validate()
     return cfg
+
+
+def same_but_normals(without: PifuConfig, with_normals: PifuConfig) -> bool:
+    """Whether ``with_normals`` is ``without`` plus normal maps (names aside): the model
+    whose weights :func:`pifu.model.state_for_wider_input` can start it from."""
+    a = dataclasses.replace(without, name="", normal_maps=True)
+    return with_normals.normal_maps and not without.normal_maps and \
+        config_to_dict(a) == config_to_dict(dataclasses.replace(with_normals, name=""))
 
 
 def config_to_dict(cfg: Any) -> dict:
@@ -218,9 +250,9 @@ def inference_from_dict(data: dict, where: str = "inference") -> InferenceConfig
 def config_from_dict(data: dict, where: str = "config") -> PifuConfig:
     """The inverse of :func:`config_to_dict`; refuses a config of another format or shape."""
     found = data.get("format") if isinstance(data, dict) else type(data).__name__
-    if found != CONFIG_FORMAT:
-        raise InputError(f"{where}: expected format {CONFIG_FORMAT!r}, found {found!r}")
-    data = {k: v for k, v in data.items() if k != "format"}
+    if found != CONFIG_FORMAT and found not in READABLE_FORMATS:
+        raise InputError(f"{where}: expected format {CONFIG_FORMAT!r} (or {sorted(READABLE_FORMATS)}), found {found!r}")
+    data = {**READABLE_FORMATS.get(found, {}), **{k: v for k, v in data.items() if k != "format"}}
     cfg = dataclass_from_dict(PifuConfig, data, where)
     cfg.validate()
     return cfg

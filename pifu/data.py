@@ -299,8 +299,9 @@ class SingleImageDataset:
 
     ``item(i, epoch)`` returns ``image`` (3, S, S) float32 in [-1, 1] (masked),
     ``points`` (N, 3) float32 normalised view coordinates, ``labels`` (N,) float32,
-    ``metres_per_unit`` (the item's normalised unit in metres), ``frame`` (the
-    :class:`ViewFrame`, for tests and visualisation) and, with ``depth_map_size``,
+    ``metres_per_unit`` (the item's normalised unit in metres), ``input_mask`` (S, S)
+    bool (the mask the image was masked with, jittered as a matte would be),
+    ``frame`` (the :class:`ViewFrame`, for tests and visualisation) and, with ``depth_map_size``,
     ``depth`` (2, D, D) float32, the true front/back depth maps (NaN off the scan);
     with ``normal_map_size``, ``normals`` (6, D, D) float32, the true front/back
     normals (:func:`front_back_maps`) and ``mask`` (S, S) bool, the true silhouette.
@@ -402,7 +403,7 @@ class SingleImageDataset:
             frame = frame.flipped()
         scan_dir = self.views[i].scan_dir
         item = {"image": to_network_input(np.clip(rgb, 0, 1), m_in), "metres_per_unit": frame.metres_per_unit,
-                "frame": frame}
+                "input_mask": torch.from_numpy(np.ascontiguousarray(m_in)), "frame": frame}
         if self.sampling is not None:
             points, labels = self._points(scan_dir, frame, m, rng)
             item["points"] = torch.from_numpy(points.astype(np.float32))

@@ -49,6 +49,7 @@ grown masks together (``recon calibrate --mask-offset-px``).
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -108,12 +109,12 @@ class PifuField(Field):
         if inference.silhouette_fill is not None and mask is None:
             raise InputError(f"silhouette_fill {inference.silhouette_fill}: the fill needs the subject's mask "
                              f"(expected mask=, an (S, S) array over the network's crop)")
-        if maps[0].shape[0] != 1:
-            raise ValueError(f"maps: expected the maps of one encoded image, got a batch of {maps[0].shape[0]}")
+        if model.batch_size(maps) != 1:
+            raise ValueError(f"maps: expected the maps of one encoded image, got a batch of {model.batch_size(maps)}")
         lo, hi = frame.camera_bounds()
         super().__init__(Bounds(tuple(lo), tuple(hi)), FieldKind.OCCUPANCY, level=inference.level)
         self.model, self.maps, self.frame, self.inference = model, maps, frame, inference
-        self.device = maps[0].device
+        self.device = next(model.parameters()).device
         a, b = frame.normalization()
         self._a = torch.tensor(a, dtype=torch.float32, device=self.device)
         self._b = torch.tensor(b, dtype=torch.float32, device=self.device)
@@ -186,7 +187,7 @@ class PifuField(Field):
         carve = skip_carved and self._margin is not None
         if carve:  # each ray's carving interval, from the depths the carve itself reads (normalized_occupancy)
             xy_rays = torch.stack([gx[iy, ix], gy[iy, ix]], -1).to(self.device)[None]
-            front, back = (t.float()[0].cpu() for t in self.model.depth_bounds(self.maps[-1], xy_rays))
+            front, back = (t.float()[0].cpu() for t in self.model.depth_bounds_of(self.maps, xy_rays))
         for s in range(0, len(iy), chunk):
             sy, sx = iy[s:s + chunk], ix[s:s + chunk]
             k = len(sy)
@@ -368,20 +369,58 @@ class Reconstructor:
         and ``silhouette_fill=0``: none)."""
         return self.inference.with_overrides(**overrides)
 
+    def prepare(self, loaded: LoadedImage, camera=None, *, subject_depth_m: float | None = None,
+                subject_size_m: float = DEFAULT_SUBJECT_SIZE_M) -> PreparedImage:
+        """The crop the network sees (:func:`prepare_image` at the model's input size)."""
+        return prepare_image(loaded, self.config, camera, subject_depth_m=subject_depth_m,
+                             subject_size_m=subject_size_m)
+
+    @functools.cached_property
+    def normal_net(self):
+        """The normal net a model with normal maps reads (the shipped one; loaded on first use)."""
+        from .normals_training import load_normal_net
+
+        return load_normal_net(None, self.device)[0]
+
+    def normals_of(self, prepared: PreparedImage, image: torch.Tensor, size: int, normal_maps=None) -> torch.Tensor:
+        """Front and back normals (1, 6, size, size) over the crop: ``normal_maps(frame,
+        size)`` (an array, e.g. a scan's true normals) when given, else the normal net's
+        prediction from ``image`` (1, 3, size, size) and the crop's mask."""
+        if normal_maps is not None:
+            n = np.asarray(normal_maps(prepared.frame, size), np.float32)
+            if n.shape != (6, size, size):
+                raise InputError(f"normal_maps: expected (6, {size}, {size}) front and back normals, got {n.shape}")
+            return torch.from_numpy(n)[None].to(self.device)
+        m = torch.from_numpy(np.ascontiguousarray(prepared.mask))[None].to(self.device)
+        if m.shape[-1] != size:
+            m = torch.nn.functional.interpolate(m[:, None].float(), size=(size, size), mode="area")[:, 0] > 0.5
+        return self.normal_net.predict(image, m)
+
     @torch.no_grad()
-    def encode(self, prepared: PreparedImage, inference: InferenceConfig | None = None) -> PifuField:
-        """The occupancy field of one prepared image, in its camera frame."""
+    def encode(self, prepared: PreparedImage, inference: InferenceConfig | None = None, *,
+               normal_maps=None) -> PifuField:
+        """The occupancy field of one prepared image, in its camera frame. A model with
+        normal maps reads ``normal_maps`` (:meth:`normals_of`) or the normal net's."""
         img = prepared.image[None].to(self.device)
+        if self.config.normal_maps:
+            img = torch.cat([img, self.normals_of(prepared, img, self.config.image_size, normal_maps)], 1)
         if self.device.type == "cpu" and self.config.encoder.channels >= 64:  # as in training (pifu.training)
             img = img.contiguous(memory_format=torch.channels_last)
         return PifuField(self.model, self.model.encode(img), prepared.frame, inference or self.inference,
                          mask=prepared.mask)
 
+    def save(self, path: Path, *, inference: InferenceConfig | None = None, info: dict | None = None) -> Path:
+        """Write this model with other inference settings or info (``recon calibrate``)."""
+        from .checkpoint import save_model
+
+        return save_model(path, self.model, self.config, inference=inference or self.inference,
+                          info=self.info if info is None else info)
+
     def field(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
               subject_depth_m: float | None = None, subject_size_m: float = DEFAULT_SUBJECT_SIZE_M,
               max_image_pixels: int | None = MAX_IMAGE_PIXELS, output_frame: str = "upright",
               save_mask: str | Path | None = None, segmenter: str = "auto",
-              segmenter_weights: str | Path | None = None, **overrides) -> MethodField:
+              segmenter_weights: str | Path | None = None, normal_maps=None, **overrides) -> MethodField:
         """Image file → the field with its world transform and vertex colours, for
         :func:`recon.pipeline.field_to_mesh`. ``mask``: a mask file, or an (H, W) array of
         the image's size (default: the image's alpha, else GrabCut; see
@@ -390,7 +429,9 @@ class Reconstructor:
         or "image" (the module doc). ``save_mask``: write the mask used there (PNG at the
         file's size; rewritten if it exists). ``segmenter``: how an image without a mask
         or matte is segmented (:func:`segmenter_of`; ``segmenter_weights``: the learned
-        segmenter's file, default the shipped one).
+        segmenter's file, default the shipped one). ``normal_maps``: for a model with
+        normal maps, ``(frame, size) -> (6, size, size)`` normals to read instead of the
+        normal net's (:meth:`normals_of`; a benchmark's upper bound).
         ``overrides``: :meth:`settings`."""
         if output_frame not in OUTPUT_FRAMES:
             raise InputError(f"output_frame: expected one of {list(OUTPUT_FRAMES)}, got {output_frame!r}")
@@ -400,10 +441,9 @@ class Reconstructor:
         if save_mask is not None:
             write_mask(loaded.mask, save_mask, loaded.original_size, force=True)
             loaded.notes.append(f"image {image}: the mask used is saved in {save_mask}")
-        prepared = prepare_image(loaded, self.config, camera, subject_depth_m=subject_depth_m,
-                                 subject_size_m=subject_size_m)
+        prepared = self.prepare(loaded, camera, subject_depth_m=subject_depth_m, subject_size_m=subject_size_m)
         t_prep = time.perf_counter()
-        fld = self.encode(prepared, inference)
+        fld = self.encode(prepared, inference, normal_maps=normal_maps)
         t_enc = time.perf_counter()
         frame = prepared.frame
         # camera metres -> world: X = R^T (Xc - t)
@@ -423,6 +463,8 @@ class Reconstructor:
             "inference": asdict(inference),
             "fill": fld.fill_stats,
         }
+        if self.model.cfg.normal_maps:
+            record["normal_maps"] = "given" if normal_maps is not None else "predicted by the normal net"
         return MethodField(
             fld, to_world=to_world,
             # the colours are looked up in the image camera's own world frame
@@ -431,7 +473,7 @@ class Reconstructor:
 
     def digitize(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
                  extract=None, post=None, colors: bool = True, subject_depth_m: float | None = None,
-                 subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, **overrides) -> MeshResult:
+                 subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, normal_maps=None, **overrides) -> MeshResult:
         """Image file → mesh in the world frame and its record, through the shared
         pipeline (:func:`recon.pipeline.field_to_mesh`). ``extract``: an
         :class:`recon.extract.ExtractConfig` (default: adaptive, 256); ``post``: a
@@ -440,7 +482,7 @@ class Reconstructor:
         from recon.post import PostConfig
 
         source = self.field(image, mask, camera, subject_depth_m=subject_depth_m, subject_size_m=subject_size_m,
-                            **overrides)
+                            normal_maps=normal_maps, **overrides)
         from recon.post import digitize_post
 
         return field_to_mesh(source, extract or ExtractConfig(resolution=256), post or digitize_post(),

@@ -1,6 +1,6 @@
 """Stacked-hourglass image encoder (Newell et al.; PIFu's HGFilter), with GroupNorm.
 
-``HourglassEncoder(cfg)(images)`` maps images (B, 3, H, W) to one feature map per
+``HourglassEncoder(cfg, in_channels)(images)`` maps images (B, in_channels, H, W) to one feature map per
 stack, each (B, C, H/d, W/d) with ``d = cfg.downsample``. Every stack's map is
 supervised during training (intermediate supervision); inference uses the last.
 """
@@ -57,12 +57,12 @@ class Hourglass(nn.Module):
 class HourglassEncoder(nn.Module):
     """Stem (7×7 stride-2 convolution, blocks, optional pooling) then ``stacks`` hourglasses."""
 
-    def __init__(self, cfg: EncoderConfig) -> None:
+    def __init__(self, cfg: EncoderConfig, in_channels: int = 3) -> None:
         super().__init__()
         cfg.validate()
         g, s, c = cfg.groups, cfg.stem_channels, cfg.channels
-        self.cfg = cfg
-        self.stem = nn.Sequential(nn.Conv2d(3, s, 7, stride=2, padding=3), nn.GroupNorm(g, s), nn.ReLU(True))
+        self.cfg, self.in_channels = cfg, int(in_channels)
+        self.stem = nn.Sequential(nn.Conv2d(self.in_channels, s, 7, stride=2, padding=3), nn.GroupNorm(g, s), nn.ReLU(True))
         self.block1 = ConvBlock(s, 2 * s, g)
         self.block2 = ConvBlock(2 * s, 2 * s, g)
         self.block3 = ConvBlock(2 * s, c, g)
@@ -77,9 +77,10 @@ class HourglassEncoder(nn.Module):
         self.back_out = nn.ModuleList(nn.Conv2d(c, c, 1) for _ in range(cfg.stacks - 1))
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
-        """images (B, 3, H, W) in [-1, 1] → ``stacks`` maps (B, C, H/d, W/d)."""
-        if images.ndim != 4 or images.shape[1] != 3:
-            raise ValueError(f"images: expected shape (B, 3, H, W), got {tuple(images.shape)}")
+        """images (B, in_channels, H, W) (RGB in [-1, 1], then any normal maps) → ``stacks``
+        maps (B, C, H/d, W/d)."""
+        if images.ndim != 4 or images.shape[1] != self.in_channels:
+            raise ValueError(f"images: expected shape (B, {self.in_channels}, H, W), got {tuple(images.shape)}")
         x = self.block1(self.stem(images))
         if self.cfg.downsample == 4:
             x = F.avg_pool2d(x, 2)

@@ -27,7 +27,7 @@ from .config import HeadConfig, PifuConfig
 from .hourglass import HourglassEncoder
 
 __all__ = ["OccupancyHead", "DepthMapHead", "PixelAlignedIF", "sample_pixel_features", "build_model",
-           "count_parameters"]
+           "count_parameters", "state_for_wider_input", "depth_encoding"]
 
 
 def sample_pixel_features(maps: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
@@ -37,6 +37,15 @@ def sample_pixel_features(maps: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"xy: expected shape (B, N, 2), got {tuple(xy.shape)}")
     out = F.grid_sample(maps, xy.unsqueeze(2).to(maps.dtype), mode="bilinear", padding_mode="zeros", align_corners=False)
     return out[..., 0]
+
+
+def depth_encoding(z: torch.Tensor, k: int) -> torch.Tensor:
+    """(B, N) normalised depth → (B, 1 + 2k, N): z, then sin/cos(2^j π z) for j < k."""
+    if k == 0:
+        return z.unsqueeze(1)
+    f = (2.0 ** torch.arange(k, device=z.device, dtype=z.dtype)) * math.pi
+    a = z.unsqueeze(1) * f[None, :, None]
+    return torch.cat([z.unsqueeze(1), torch.sin(a), torch.cos(a)], 1)
 
 
 class OccupancyHead(nn.Module):
@@ -57,13 +66,20 @@ class OccupancyHead(nn.Module):
 
     def forward(self, feat: torch.Tensor, return_logits: bool = False) -> torch.Tensor:
         """feat (B, D, N) → occupancy (B, N) in [0, 1] (or its logits)."""
-        x = feat
-        for i, layer in enumerate(self.hidden):
+        return self.forward_with_hidden(feat, None, return_logits)[0]
+
+    def forward_with_hidden(self, feat: torch.Tensor, layer: int | None, return_logits: bool = False):
+        """``(occupancy (B, N), activation (B, H, N) of hidden layer ``layer``)`` (None
+        for ``layer=None``): PIFuHD's Ω is such an activation of the coarse MLP."""
+        x, kept = feat, None
+        for i, lin in enumerate(self.hidden):
             if i in self.skips:
                 x = torch.cat([x, feat], 1)
-            x = F.leaky_relu(layer(x), self.slope)
+            x = F.leaky_relu(lin(x), self.slope)
+            if i == layer:
+                kept = x
         logits = self.out(x)[:, 0]
-        return logits if return_logits else torch.sigmoid(logits)
+        return (logits if return_logits else torch.sigmoid(logits)), kept
 
 
 class DepthMapHead(nn.Module):
@@ -94,17 +110,18 @@ class PixelAlignedIF(nn.Module):
         super().__init__()
         cfg.validate()
         self.cfg = cfg
-        self.encoder = HourglassEncoder(cfg.encoder)
+        self.encoder = HourglassEncoder(cfg.encoder, cfg.in_channels)
         self.head = OccupancyHead(cfg.feature_dim, cfg.head)
         self.depth_head = DepthMapHead(cfg.encoder.channels, cfg.encoder.groups) if cfg.depth_maps else None
 
     def encode(self, images: torch.Tensor) -> list[torch.Tensor]:
-        """images (B, 3, S, S) in [-1, 1], S = ``cfg.image_size`` → per-stack maps
-        (B, C [+ 2], h, w): the features and, with ``depth_maps``, the front and back
-        depth maps (:meth:`depth_maps`)."""
-        s = self.cfg.image_size
-        if images.ndim != 4 or images.shape[1:] != (3, s, s):
-            raise ValueError(f"images: expected shape (B, 3, {s}, {s}), got {tuple(images.shape)}")
+        """images (B, I, S, S), S = ``cfg.image_size``, I = ``cfg.in_channels`` (RGB in
+        [-1, 1], then with ``normal_maps`` the front and back normals, zero off the
+        subject) → per-stack maps (B, C [+ 2], h, w): the features and, with
+        ``depth_maps``, the front and back depth maps (:meth:`depth_maps`)."""
+        s, i = self.cfg.image_size, self.cfg.in_channels
+        if images.ndim != 4 or images.shape[1:] != (i, s, s):
+            raise ValueError(f"images: expected shape (B, {i}, {s}, {s}), got {tuple(images.shape)}")
         if self.depth_head is None:
             return list(self.encoder(images))
         return [torch.cat([m, self.depth_head(m)], 1) for m in self.encoder(images)]
@@ -133,6 +150,23 @@ class PixelAlignedIF(nn.Module):
         out = [self.head(self._head_input(m, points, zn, z)[0], logits) for m in chosen]
         return out if all_stacks else out[0]
 
+    def query_hidden(self, maps: list[torch.Tensor], points: torch.Tensor, layer: int, *, logits: bool = False):
+        """The last stack's occupancy (B, N) at normalised view points (B, N, 3) and the
+        head's hidden activation (B, H, N) of ``layer`` there (PIFuHD's Ω)."""
+        if points.ndim != 3 or points.shape[-1] != 3:
+            raise ValueError(f"points: expected shape (B, N, 3), got {tuple(points.shape)}")
+        zn = points[..., 2].to(maps[0].dtype)
+        f = self._head_input(maps[-1], points, zn, self.depth_features(zn))[0]
+        return self.head.forward_with_hidden(f, layer, logits)
+
+    def depth_bounds_of(self, maps: list[torch.Tensor], xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`depth_bounds` of the last stack of :meth:`encode`'s ``maps``."""
+        return self.depth_bounds(maps[-1], xy)
+
+    @staticmethod
+    def batch_size(maps: list[torch.Tensor]) -> int:
+        return maps[0].shape[0]
+
     def query_with_depth(self, maps: list[torch.Tensor], points: torch.Tensor):
         """The last stack's occupancy (B, N) at normalised view points (B, N, 3), with
         the predicted (front, back) depths, each (B, N), at their pixels (one lookup for
@@ -158,19 +192,35 @@ class PixelAlignedIF(nn.Module):
         return torch.cat([f[:, :c], z, *gaps], 1), front, back
 
     def depth_features(self, z: torch.Tensor) -> torch.Tensor:
-        """(B, N) normalised depth → (B, 1 + 2K, N): z, then sin/cos(2^k π z) for k < K."""
-        k = self.cfg.depth_frequencies
-        if k == 0:
-            return z.unsqueeze(1)
-        f = (2.0 ** torch.arange(k, device=z.device, dtype=z.dtype)) * math.pi
-        a = z.unsqueeze(1) * f[None, :, None]
-        return torch.cat([z.unsqueeze(1), torch.sin(a), torch.cos(a)], 1)
+        """(B, N) normalised depth → (B, 1 + 2K, N) (:func:`depth_encoding`, K = ``depth_frequencies``)."""
+        return depth_encoding(z, self.cfg.depth_frequencies)
 
     def forward(self, images: torch.Tensor, points: torch.Tensor):
         """Training forward: per-stack occupancy logits (B, N) and per-stack depth maps
         (B, 2, h, w) (empty without ``depth_maps``)."""
         maps = self.encode(images)
         return self.query(maps, points, all_stacks=True, logits=True), self.depth_maps(maps)
+
+
+def state_for_wider_input(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str, torch.Tensor]:
+    """``state`` (of a model whose encoder saw fewer input channels, e.g. RGB only) made
+    to fit ``model`` (one that also sees normal maps): each input convolution's weight
+    (out, I_old, k, k) gets zero weights for the new channels (out, I_new, k, k), so
+    the wider model starts as exactly the function ``state`` describes, with the
+    normal maps free to enter as training finds them useful. Every other tensor must
+    match in shape."""
+    target = model.state_dict()
+    if set(state) != set(target):
+        raise ValueError(f"state: expected the tensors of the same model, differing in {sorted(set(state) ^ set(target))[:4]}")
+    out = {}
+    for key, t in target.items():
+        w = state[key]
+        if w.shape != t.shape:
+            if w.ndim != 4 or w.shape[0] != t.shape[0] or w.shape[2:] != t.shape[2:] or w.shape[1] > t.shape[1]:
+                raise ValueError(f"state[{key!r}]: shape {tuple(w.shape)} cannot widen to {tuple(t.shape)}")
+            w = torch.cat([w, w.new_zeros(w.shape[0], t.shape[1] - w.shape[1], *w.shape[2:])], 1)
+        out[key] = w
+    return out
 
 
 def build_model(cfg: PifuConfig) -> PixelAlignedIF:

@@ -21,7 +21,8 @@ class TrainConfig:
     data: Path = field(metadata={"help": "single-image set (recon synth single-image)", "positional": True,
                                  "metavar": "DATA"})
     trainer: TrainerConfig = field(metadata={"group": "run"})
-    config: Literal["small", "paper"] = field(default="small", metadata={"help": "named model config"})
+    config: Literal["small", "paper", "small-normals", "paper-normals"] = field(
+        default="small", metadata={"help": "named model config (-normals: the encoder also sees normal maps)"})
     model_config: Optional[Path] = field(
         default=None, metadata={"help": "a model config JSON file (as pifu.config.config_to_dict writes it) instead of --config"}
     )
@@ -46,8 +47,19 @@ class TrainConfig:
     )
     init_weights: Optional[Path] = field(
         default=None,
-        metadata={"help": "start from these weights (a model.safetensors of the same model config): fine-tuning, "
-                          "with a fresh optimizer"},
+        metadata={"help": "start from these weights (a model.safetensors of the same model config, or of the same "
+                          "config without normal maps: their weights start at zero): fine-tuning, with a fresh "
+                          "optimizer"},
+    )
+    normal_source: Literal["predicted", "gt"] = field(
+        default="predicted",
+        metadata={"help": "for a model with normal maps: the normal net's maps (what it is given when digitizing) or "
+                          "the scan's true normals (PIFuHD's first stage, and the upper bound)"},
+    )
+    normal_net: Optional[Path] = field(
+        default=None,
+        metadata={"help": "the normal net for --normal-source predicted (default: the shipped one, "
+                          "pifu/weights/normals_small.safetensors)"},
     )
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)

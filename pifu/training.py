@@ -23,12 +23,12 @@ import torch.nn.functional as F
 from recon.errors import InputError
 
 from .checkpoint import load_model, save_model
-from .config import PifuConfig, config_from_dict, config_to_dict, named_config
+from .config import PifuConfig, config_from_dict, config_to_dict, named_config, same_but_normals
 from .data import SingleImageDataset
-from .model import build_model
+from .model import build_model, state_for_wider_input
 from .train_config import TrainConfig
 
-__all__ = ["TrainConfig", "PifuTask", "train", "occupancy_loss", "depth_map_loss", "binary_scores",
+__all__ = ["TrainConfig", "PifuTask", "NetworkInput", "train", "occupancy_loss", "depth_map_loss", "binary_scores",
            "validation_items", "validate", "main"]
 
 
@@ -74,11 +74,47 @@ def binary_scores(pred_inside: torch.Tensor, inside: torch.Tensor) -> dict[str, 
 
 
 def _collate(items: list[dict]) -> dict:
-    out = {k: torch.stack([it[k] for it in items]) for k in ("image", "points", "labels")}
+    out = {k: torch.stack([it[k] for it in items]) for k in ("image", "points", "labels", "input_mask")}
     out["metres_per_unit"] = torch.tensor([it["metres_per_unit"] for it in items], dtype=torch.float64)
-    if "depth" in items[0]:
-        out["depth"] = torch.stack([it["depth"] for it in items])
+    for k in ("depth", "normals"):
+        if k in items[0]:
+            out[k] = torch.stack([it[k] for it in items])
     return out
+
+
+class NetworkInput:
+    """What the encoder of a model sees of a batch: the image (B, 3, S, S) and, for a
+    model with normal maps, the front and back normals (B, 6, S, S) after it, either
+    the batch's true ones (``source="gt"``: the items carry ``normals``) or the normal
+    net's, from the image and its input mask, as digitizing gives them."""
+
+    def __init__(self, model_cfg: PifuConfig, source: str = "predicted", normal_net: Path | None = None,
+                 memory_format: torch.memory_format = torch.contiguous_format) -> None:
+        if source not in ("predicted", "gt"):
+            raise InputError(f"normal_source: expected 'predicted' or 'gt', got {source!r}")
+        self.normal_maps, self.source, self.normal_net_path = model_cfg.normal_maps, source, normal_net
+        self.memory_format = memory_format
+        self._net = None
+
+    def normal_net(self, device):
+        if self._net is None:
+            from .normals_training import load_normal_net
+
+            self._net = load_normal_net(self.normal_net_path, device)[0].requires_grad_(False)
+        return self._net
+
+    @torch.no_grad()
+    def normals(self, batch: dict, device) -> torch.Tensor:
+        if self.source == "gt":
+            return batch["normals"].to(device, non_blocking=True)
+        img = batch["image"].to(device, non_blocking=True)
+        return self.normal_net(device).predict(img, batch["input_mask"].to(device, non_blocking=True))
+
+    def __call__(self, batch: dict, device) -> torch.Tensor:
+        img = batch["image"].to(device, non_blocking=True)
+        if self.normal_maps:
+            img = torch.cat([img, self.normals(batch, device).to(img.dtype)], 1)
+        return img.contiguous(memory_format=self.memory_format)
 
 
 class _TrainingItems:
@@ -96,26 +132,37 @@ class _TrainingItems:
         return it
 
 
-def validation_items(data: Path, model_cfg: PifuConfig, sampling, scans: list[str], seed: int) -> list[dict]:
+def validation_items(data: Path, model_cfg: PifuConfig, sampling, scans: list[str], seed: int,
+                     normal_source: str = "predicted") -> list[dict]:
     """The fixed items a run with ``seed`` validates on: every view of ``scans`` in the set
     ``data``, unaugmented, with sample points drawn from seed + 1 (so another model can be
-    scored on exactly a run's validation)."""
+    scored on exactly a run's validation); with the true normals when a model with
+    normal maps is given them (``normal_source="gt"``)."""
     depth_size = model_cfg.image_size // model_cfg.encoder.downsample if model_cfg.depth_maps else 0
     ds = SingleImageDataset(data, model_cfg.image_size, model_cfg.margin, sampling, None,
-                            scans=scans, seed=seed + 1, depth_map_size=depth_size)
+                            scans=scans, seed=seed + 1, depth_map_size=depth_size,
+                            normal_map_size=_normal_map_size(model_cfg, normal_source))
     return [ds.item(i, 0) for i in range(len(ds))]
+
+
+def _normal_map_size(model_cfg: PifuConfig, normal_source: str) -> int:
+    return model_cfg.image_size if model_cfg.normal_maps and normal_source == "gt" else 0
 
 
 @torch.no_grad()
 def validate(model, items: list[dict], device, batch_size: int = 4,
-             memory_format: torch.memory_format = torch.contiguous_format) -> dict[str, float]:
+             memory_format: torch.memory_format = torch.contiguous_format,
+             inputs: NetworkInput | None = None) -> dict[str, float]:
     """Scores of the last stack on fixed validation items (points thresholded at 0.5)
     and, for a model with depth maps, their mean absolute error in cm
-    (``depth_front_cm``, ``depth_back_cm``) over the pixels that see the scan."""
+    (``depth_front_cm``, ``depth_back_cm``) over the pixels that see the scan.
+    ``inputs``: what the encoder sees of a batch (default: the image, or for a model
+    with normal maps the normal net's maps with it)."""
+    inputs = inputs or NetworkInput(model.cfg, memory_format=memory_format)
     preds, labs, errors = [], [], []
     for s in range(0, len(items), batch_size):
         b = _collate(items[s : s + batch_size])
-        maps = model.encode(b["image"].to(device).contiguous(memory_format=memory_format))
+        maps = model.encode(inputs(b, device))
         preds.append(model.query(maps, b["points"].to(device)).float().cpu() > 0.5)
         labs.append(b["labels"] > 0.5)
         depth = model.depth_maps(maps[-1:])
@@ -182,6 +229,7 @@ class PifuTask:
         use_cl = cfg.channels_last == "on" or (cfg.channels_last == "auto" and on_cpu
                                                 and self.model_cfg.encoder.channels >= 64)
         self.memory_format = torch.channels_last if use_cl else torch.contiguous_format
+        self.inputs = NetworkInput(self.model_cfg, cfg.normal_source, cfg.normal_net, self.memory_format)
 
     @functools.cached_property
     def ds(self) -> SingleImageDataset:
@@ -190,12 +238,13 @@ class PifuTask:
         m = self.model_cfg
         return SingleImageDataset(self.cfg.data, m.image_size, m.margin, self.cfg.sampling, self.cfg.augment,
                                   scans=self.train_scans, seed=self.cfg.trainer.seed,
-                                  depth_map_size=m.image_size // m.encoder.downsample if m.depth_maps else 0)
+                                  depth_map_size=m.image_size // m.encoder.downsample if m.depth_maps else 0,
+                                  normal_map_size=_normal_map_size(m, self.cfg.normal_source))
 
     @functools.cached_property
     def val_items(self) -> list[dict]:
         return validation_items(self.cfg.data, self.model_cfg, self.cfg.sampling, self.val_scans,
-                                self.cfg.trainer.seed)
+                                self.cfg.trainer.seed, self.cfg.normal_source)
 
     def config_record(self) -> dict:
         rec = {k: v for k, v in asdict(self.cfg).items() if k != "trainer"}
@@ -209,10 +258,15 @@ class PifuTask:
         if self.cfg.init_weights is None:
             return
         init, _, _ = load_model(self.cfg.init_weights)
-        if config_to_dict(init.cfg) != config_to_dict(self.model_cfg):
-            raise InputError(f"init_weights {self.cfg.init_weights}: trained with another model config "
-                             f"({init.cfg.name!r}; expected the run's, {self.model_cfg.name!r})")
-        model.load_state_dict(init.state_dict())
+        if config_to_dict(init.cfg) == config_to_dict(self.model_cfg):
+            model.load_state_dict(init.state_dict())
+            return
+        if same_but_normals(init.cfg, self.model_cfg):
+            model.load_state_dict(state_for_wider_input(init.state_dict(), model))
+            return
+        raise InputError(f"init_weights {self.cfg.init_weights}: trained with another model config "
+                         f"({init.cfg.name!r}; expected the run's, {self.model_cfg.name!r}, or the same without "
+                         f"normal maps)")
 
     def build_optimizer(self, model) -> torch.optim.Optimizer:
         return torch.optim.Adam(model.parameters(), lr=self.cfg.lr)
@@ -228,8 +282,8 @@ class PifuTask:
         return _collate(items)
 
     def loss(self, model, batch: dict, device) -> tuple[torch.Tensor, dict[str, float]]:
-        img, pts, lab = (batch[k].to(device, non_blocking=True) for k in ("image", "points", "labels"))
-        logits, depth = model(img.contiguous(memory_format=self.memory_format), pts)
+        pts, lab = (batch[k].to(device, non_blocking=True) for k in ("points", "labels"))
+        logits, depth = model(self.inputs(batch, device), pts)
         occ = occupancy_loss(logits, lab, self.cfg.loss)
         parts = {"occupancy_loss": float(occ.detach())}
         loss = occ
@@ -240,7 +294,7 @@ class PifuTask:
         return loss, parts
 
     def validate(self, model, device) -> dict[str, float]:
-        return validate(model, self.val_items, device, memory_format=self.memory_format)
+        return validate(model, self.val_items, device, memory_format=self.memory_format, inputs=self.inputs)
 
     def save_model(self, path: Path, model, info: dict) -> None:
         save_model(path, model, self.model_cfg, info=info)

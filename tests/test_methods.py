@@ -6,6 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from recon.errors import InputError
+
 from recon.methods import METHODS, load_method, method_names
 from recon.pipeline import MethodField, field_to_mesh
 
@@ -38,7 +40,12 @@ def test_image_methods_digitize_the_example_through_the_pipeline(name):
     from recon.camera import load_camera
     from recon.extract import ExtractConfig
 
-    model = load_method(name, "image").load()
+    method = load_method(name, "image")
+    if not method.SHIPPED_CHECKPOINT.is_file():  # a method whose model is not shipped yet says so by name
+        with pytest.raises(InputError, match="shipped .* is missing; pass --checkpoint"):
+            method.load()
+        return
+    model = method.load()
     source = model.field(EXAMPLE / "rgb.png", EXAMPLE / "mask.png", load_camera(EXAMPLE / "camera.json"))
     assert isinstance(source, MethodField) and source.to_world is not None and source.colors is not None
     result = field_to_mesh(source, ExtractConfig(resolution=64))
@@ -53,7 +60,7 @@ def test_image_methods_digitize_the_example_through_the_pipeline(name):
 def test_unknown_methods_are_refused_by_name():
     from recon.errors import InputError
 
-    with pytest.raises(InputError, match=r"expected a registered image method \(pifu\), got 'nerf'"):
+    with pytest.raises(InputError, match=r"expected a registered image method \(pifu, pifuhd\), got 'nerf'"):
         load_method("nerf", "image")
     with pytest.raises(InputError, match="registered video method"):
         load_method("pifu", "video")

@@ -292,7 +292,8 @@ def test_bench_digitize_end_to_end(tiny_set, tmp_path):
     # breakdowns: the stick figure's meta.json names no pose; the two views are apart
     chamfers = [r["chamfer_cm"] for r in record["rows"] if r["mode"] == "adaptive"]
     assert record["summary"]["chamfer_cm_by_pose"] == {
-        "unknown": {"images": 2, "mean": pytest.approx(np.mean(chamfers)), "median": pytest.approx(np.median(chamfers))}}
+        "unknown": {"images": 2, "mean": pytest.approx(np.mean(chamfers)), "median": pytest.approx(np.median(chamfers)),
+                    "sem": pytest.approx(np.std(chamfers, ddof=1) / np.sqrt(2))}}
     by_view = record["summary"]["chamfer_cm_by_view"]
     assert len(by_view) == 2 and sorted(v["mean"] for v in by_view.values()) == pytest.approx(sorted(chamfers))
     assert (tmp_path / "bench" / "bench_digitize.png").stat().st_size > 0
