@@ -29,7 +29,7 @@ from recon.post import PostConfig, digitize_post
 #: as ``recon digitize --segmenter`` makes it (pifu.digitize.segmenter_of)
 MASK_SOURCES = ("gt", "auto", "learned", "grabcut")
 
-__all__ = ["BenchDigitizeConfig", "run_bench_digitize", "heldout_images", "offset_mask", "bench_mask"]
+__all__ = ["BenchDigitizeConfig", "run_bench_digitize", "heldout_images", "offset_mask", "bench_mask", "true_normals"]
 
 
 @dataclass
@@ -283,7 +283,7 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
                       else bench_mask(it, cmd.mask_source, cmd.mask_offset_px, cmd.segmenter_weights))
     t_mask = time.perf_counter() - t_mask
     rows, inference = [], None
-    normal_maps = _true_normals(str(it["gt"])) if cmd.normal_source == "gt" else None
+    normal_maps = true_normals(str(it["gt"])) if cmd.normal_source == "gt" else None
     for dense in [False] + ([True] if k < cmd.dense_images else []):
         result = rec.digitize(it["image"], mask, cam,
                               extract=ExtractConfig(resolution=cmd.resolution, dense=dense,
@@ -309,7 +309,7 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
     return k, rows, inference
 
 
-def _true_normals(gt_path: str):
+def true_normals(gt_path: str):
     """``(frame, size) -> (6, size, size)``: the scan's front and back normals along each
     pixel's ray of the network's crop (:func:`pifu.data.front_back_maps`)."""
     from pifu.data import front_back_maps

@@ -21,7 +21,7 @@ import functools
 import statistics
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Optional
+from typing import Literal, Optional
 
 from recon.errors import InputError
 from recon.parallel import ExecutorConfig, run_jobs
@@ -52,6 +52,11 @@ class CalibrateConfig:
         default=0,
         metadata={"help": "grow (> 0) or shrink (< 0) every validation mask by this many pixels (a disk): a sloppy "
                           "matte, to choose the fill floor on"},
+    )
+    normal_source: Literal["predicted", "gt"] = field(
+        default="predicted",
+        metadata={"help": "for a model that reads normal maps: the normal net's, or the scan's true normals (to "
+                          "calibrate the upper bound as it is benched: recon bench digitize --normal-source gt)"},
     )
     view_step: int = field(default=4, metadata={"help": "use every N-th view of each scan (yaw order)"})
     image_resolution: int = field(default=256, metadata={"help": "which rendered size to feed"})
@@ -110,7 +115,7 @@ def run_calibrate(cmd: CalibrateConfig) -> int:
     best = min(rows, key=lambda row: row["chamfer_cm_mean"])
     keys = [f.name for f in fields(InferenceConfig)]
     chosen = InferenceConfig(**{k: best[k] for k in keys})
-    calibration = {"scans": list(cmd.scans), "views": len(views), "resolution": cmd.resolution,
+    calibration = {"scans": list(cmd.scans), "views": len(views), "normal_source": cmd.normal_source, "resolution": cmd.resolution,
                    "image_resolution": cmd.image_resolution, "mask_offset_px": cmd.mask_offset_px,
                    "chamfer_cm": [{**{k: r[k] for k in keys}, "mean": r["chamfer_cm_mean"]} for r in rows]}
     record = {"metrics_definition": DEFINITION_VERSION, "checkpoint": str(cmd.checkpoint or pifu.SHIPPED_CHECKPOINT),
@@ -149,9 +154,14 @@ def calibrate_view(cmd: CalibrateConfig, k: int, view, settings: list) -> tuple[
     extract, metrics = ExtractConfig(resolution=cmd.resolution, progress=False), EvalConfig(normal=False, iou=False,
                                                                                             samples=20_000)
     chamfers = []
+    normal_maps = None
+    if cmd.normal_source == "gt":
+        from .bench_digitize import true_normals
+
+        normal_maps = true_normals(str(view.gt))
     for setting in settings:
         result = rec.digitize(view.image, mask, view.load_camera(), extract=extract, colors=False,
-                              **_overrides(setting))
+                              normal_maps=normal_maps, **_overrides(setting))
         chamfers.append(evaluate_meshes(result.mesh, gt, metrics).chamfer_cm)
     return k, chamfers
 

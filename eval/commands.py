@@ -12,6 +12,7 @@ from recon.errors import InputError
 from recon.parallel import ExecutorConfig
 
 from .bench_compare import BenchCompareConfig
+from .bench_table import BenchTableConfig
 from .bench_digitize import BenchDigitizeConfig
 from .bench_normals import BenchNormalsConfig
 from .bench_segment import BenchSegmentConfig
@@ -260,6 +261,16 @@ class BenchCompareCommand(BenchCompareConfig):
         from .bench_compare import run_bench_compare
 
         return run_bench_compare(self)
+
+
+@dataclass
+class BenchTableCommand(BenchTableConfig):
+    """Several benchmark records as one table (Markdown + JSON) and a Chamfer-vs-seconds chart."""
+
+    def main(self) -> int:
+        from .bench_table import run_bench_table
+
+        return run_bench_table(self)
 
 
 @dataclass

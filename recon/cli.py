@@ -90,6 +90,8 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
                        "(JSON)."),
         "compare": ("eval.commands:BenchCompareCommand",
                     "Compare two benchmark records view by view: paired differences of each metric (JSON)."),
+        "table": ("eval.commands:BenchTableCommand",
+                  "Several benchmark records as one table (Markdown + JSON) and a Chamfer-vs-seconds chart."),
     }),
 }
 
