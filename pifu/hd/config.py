@@ -47,6 +47,12 @@ class FineConfig:
                                                         "reading the depth instead)"})
     depth_frequencies: int = field(default=6, metadata={"help": "sin/cos octaves of the depth read without Ω"})
     normal_maps: bool = field(default=True, metadata={"help": "the encoder also sees the normal maps, upsampled"})
+    residual: bool = field(
+        default=False,
+        metadata={"help": "the fine MLP adds a correction to the coarse level's logit, its output layer starting at "
+                          "zero so that both levels start as the coarse one: a small fine level then learns detail "
+                          "instead of relearning the shape (PIFuHD: off)"},
+    )
 
     @property
     def in_channels(self) -> int:
@@ -117,8 +123,8 @@ def _small(fine_normals: bool = True, omega: bool = True, name: str = "small") -
         fine=FineConfig(image_size=512,
                         encoder=EncoderConfig(stacks=1, depth=2, channels=32, stem_channels=16, downsample=2, groups=4),
                         head=HeadConfig(hidden=(128, 64, 32), skip_layers=(1, 2)), omega=omega,
-                        normal_maps=fine_normals),
-        omega_layer=1, normal_net=NormalNetConfig() if fine_normals else None)
+                        normal_maps=fine_normals, residual=True),
+        omega_layer=2, normal_net=NormalNetConfig() if fine_normals else None)
 
 
 NAMED_HD_CONFIGS = {

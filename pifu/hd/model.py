@@ -72,6 +72,9 @@ class MultiLevelIF(nn.Module):
         self.fine_encoder = HourglassEncoder(cfg.fine.encoder, cfg.fine.in_channels)
         self.fine_head = OccupancyHead(cfg.fine_feature_dim, cfg.fine.head)
         self.normal_net = NormalNet(cfg.normal_net) if cfg.normal_net is not None else None
+        if cfg.fine.residual:  # a correction that starts at zero: both levels start as the coarse one
+            nn.init.zeros_(self.fine_head.out.weight)
+            nn.init.zeros_(self.fine_head.out.bias)
         self.detach_omega = True  # the coarse level frozen (PIFuHD's first fine stage); training may clear it
 
     @property
@@ -92,23 +95,28 @@ class MultiLevelIF(nn.Module):
             coarse = self.coarse.encode(coarse_input)
         return LevelMaps(coarse, self.fine_encoder(fine_input)[-1], window)
 
-    def omega(self, maps: LevelMaps, points: torch.Tensor, *, logits: bool = False):
-        """``(coarse occupancy (B, N), Ω (B, H, N))`` at ``points``; Ω detached while the
+    def omega(self, maps: LevelMaps, points: torch.Tensor):
+        """``(coarse logits (B, N), Ω (B, H, N))`` at ``points``; both detached while the
         coarse level is frozen."""
-        occ, om = self.coarse.query_hidden(maps.coarse, points, self.cfg.omega_layer, logits=logits)
-        return occ, (om.detach() if self.detach_omega else om)
+        lg, om = self.coarse.query_hidden(maps.coarse, points, self.cfg.omega_layer, logits=True)
+        return (lg.detach(), om.detach()) if self.detach_omega else (lg, om)
 
     def query_levels(self, maps: LevelMaps, points: torch.Tensor, *, logits: bool = False):
-        """``(fine occupancy (B, N), coarse occupancy (B, N))`` at normalised view points."""
+        """``(fine occupancy (B, N), coarse occupancy (B, N))`` at normalised view points
+        (or their logits). With ``fine.residual`` the fine logit is the coarse one plus
+        the fine MLP's correction."""
         if points.ndim != 3 or points.shape[-1] != 3:
             raise ValueError(f"points: expected shape (B, N, 3), got {tuple(points.shape)}")
-        coarse_occ, om = self.omega(maps, points, logits=logits)
+        coarse, om = self.omega(maps, points)
         feat = sample_pixel_features(maps.fine, window_coordinates(points[..., :2], maps.window))
         if self.cfg.fine.omega:
             link = om.to(feat.dtype)
         else:
             link = depth_encoding(points[..., 2].to(feat.dtype), self.cfg.fine.depth_frequencies)
-        return self.fine_head(torch.cat([feat, link], 1), logits), coarse_occ
+        fine = self.fine_head(torch.cat([feat, link], 1), return_logits=True)
+        if self.cfg.fine.residual:
+            fine = fine + coarse.to(fine.dtype)
+        return (fine, coarse) if logits else (torch.sigmoid(fine), torch.sigmoid(coarse))
 
     def query(self, maps: LevelMaps, points: torch.Tensor, *, logits: bool = False) -> torch.Tensor:
         """The fine level's occupancy (B, N) (or logits)."""

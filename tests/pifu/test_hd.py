@@ -19,13 +19,14 @@ from pifu.normals import NormalNetConfig
 from recon.errors import InputError
 
 
-def _tiny_hd(coarse, normals: bool = False, omega: bool = True) -> PifuHDConfig:
+def _tiny_hd(coarse, normals: bool = False, omega: bool = True, residual: bool = True) -> PifuHDConfig:
     coarse = dataclasses.replace(coarse, normal_maps=normals)
     cfg = PifuHDConfig(
         name="tiny", coarse=coarse,
         fine=FineConfig(image_size=2 * coarse.image_size,
                         encoder=EncoderConfig(stacks=1, depth=1, channels=16, stem_channels=8, downsample=2, groups=2),
-                        head=HeadConfig(hidden=(32, 16), skip_layers=(1,)), omega=omega, normal_maps=normals),
+                        head=HeadConfig(hidden=(32, 16), skip_layers=(1,)), omega=omega, normal_maps=normals,
+                        residual=residual),
         omega_layer=1,
         normal_net=NormalNetConfig(base_channels=4, downsamplings=2, res_blocks=1, max_channels=8) if normals else None)
     cfg.validate()
@@ -93,6 +94,26 @@ def test_omega_is_detached_while_the_coarse_level_is_frozen(tiny_config):
                 set(map(id, [*model.fine_encoder.parameters(), *model.fine_head.parameters()]))
 
 
+def test_a_residual_fine_level_starts_as_the_coarse_one(tiny_config):
+    """With ``fine.residual`` both levels start as the coarse level's occupancy, whatever
+    the fine features; without it the fine MLP's own output is all there is."""
+    torch.manual_seed(0)
+    img = torch.rand(1, 3, 128, 128) * 2 - 1
+    mask = torch.ones(1, 128, 128, dtype=torch.bool)
+    pts = torch.rand(1, 200, 3) * 2 - 1
+    for residual in (True, False):
+        cfg = _tiny_hd(tiny_config(), residual=residual)
+        model = MultiLevelIF(cfg).eval()
+        with torch.no_grad():
+            fine, coarse = model.query_levels(model.encode(*level_inputs(cfg, img, mask)), pts)
+            direct = model.coarse.query(model.coarse.encode(level_inputs(cfg, img, mask)[0]), pts)
+        torch.testing.assert_close(coarse, direct)
+        if residual:
+            torch.testing.assert_close(fine, coarse)
+        else:
+            assert (fine - coarse).abs().max() > 1e-3
+
+
 def test_level_inputs_box_filter_the_crop_and_upsample_the_normals(tiny_config):
     cfg = _tiny_hd(tiny_config(), normals=True)
     img = torch.rand(1, 3, 128, 128) * 2 - 1
@@ -149,7 +170,7 @@ def test_config_format_5_reads_as_an_rgb_only_model():
 def test_named_hd_configs_validate_and_refuse_bad_sizes():
     small = named_hd_config("small")
     assert small.fine.image_size == 2 * small.coarse.image_size and small.normal_maps
-    assert small.fine_feature_dim == 32 + 128
+    assert small.fine_feature_dim == 32 + 64
     assert named_hd_config("small-fine-alone").fine_feature_dim == 32 + 13
     assert not named_hd_config("small-no-normals").normal_maps
     with pytest.raises(InputError, match="fine.image_size: expected a multiple"):
