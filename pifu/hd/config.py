@@ -123,7 +123,7 @@ def _small(fine_normals: bool = True, omega: bool = True, name: str = "small") -
         fine=FineConfig(image_size=512,
                         encoder=EncoderConfig(stacks=1, depth=2, channels=32, stem_channels=16, downsample=2, groups=4),
                         head=HeadConfig(hidden=(128, 64, 32), skip_layers=(1, 2)), omega=omega,
-                        normal_maps=fine_normals, residual=True),
+                        normal_maps=fine_normals, residual=omega),
         omega_layer=2, normal_net=NormalNetConfig() if fine_normals else None)
 
 
