@@ -171,7 +171,8 @@ def test_named_hd_configs_validate_and_refuse_bad_sizes():
     small = named_hd_config("small")
     assert small.fine.image_size == 2 * small.coarse.image_size and small.normal_maps
     assert small.fine_feature_dim == 32 + 64
-    assert named_hd_config("small-fine-alone").fine_feature_dim == 32 + 13
+    alone = named_hd_config("small-fine-alone")
+    assert alone.fine_feature_dim == 32 + 13 and not alone.fine.residual and small.fine.residual
     assert not named_hd_config("small-no-normals").normal_maps
     with pytest.raises(InputError, match="fine.image_size: expected a multiple"):
         dataclasses.replace(small, fine=dataclasses.replace(small.fine, image_size=300)).validate()
