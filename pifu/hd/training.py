@@ -8,7 +8,7 @@ is a view at the fine size; the fine encoder sees a random window of it
 and poolings so that its maps line up with those of the whole image, and the points are
 drawn inside that window. The coarse level always sees the whole crop. Validation
 scores both levels on the same points of whole, unaugmented views: the fine level's
-``iou`` and the coarse level's ``coarse_iou``.
+``iou`` and ``loss`` and the coarse level's ``coarse_iou`` and ``coarse_loss``.
 """
 
 from __future__ import annotations
@@ -227,13 +227,17 @@ class HDTask:
         for s in range(0, len(self.val_items), 4):
             b = _collate(self.val_items[s:s + 4])
             maps = model.encode(*self._inputs(model, b, device))
-            f, c = model.query_levels(maps, b["points"].to(device))
-            fine.append(f.cpu() > 0.5)
-            coarse.append(c.cpu() > 0.5)
-            labels.append(b["labels"] > 0.5)
-        labels = torch.cat(labels)
-        scores = binary_scores(torch.cat(fine), labels)
-        scores["coarse_iou"] = binary_scores(torch.cat(coarse), labels)["iou"]
+            f, c = model.query_levels(maps, b["points"].to(device), logits=True)
+            fine.append(f.float().cpu())
+            coarse.append(c.float().cpu())
+            labels.append(b["labels"])
+        labels, fine, coarse = torch.cat(labels), torch.cat(fine), torch.cat(coarse)
+        scores = binary_scores(fine > 0, labels > 0.5)
+        scores["coarse_iou"] = binary_scores(coarse > 0, labels > 0.5)["iou"]
+        # the loss says what IoU at one threshold does not: a level sharper about the same
+        # boundary (the level is calibrated afterwards anyway)
+        scores["loss"] = float(occupancy_loss([fine], labels, self.cfg.loss))
+        scores["coarse_loss"] = float(occupancy_loss([coarse], labels, self.cfg.loss))
         return scores
 
     def save_model(self, path: Path, model, info: dict) -> None:

@@ -218,7 +218,7 @@ def test_both_levels_beat_the_coarse_level_alone_on_one_scan(tiny_set, tiny_conf
     coarse = tmp_path / "coarse" / "model.safetensors"
     scores = pifu.hd.train(_hd_cfg(tiny_set, tmp_path / "hd", coarse, hd_file, crop_size=0, lr=5e-3, steps=300,
                                    val_every=300, checkpoint_every=300))
-    assert scores["iou"] > scores["coarse_iou"] + 0.02, scores
+    assert scores["iou"] > scores["coarse_iou"] + 0.02 and scores["loss"] < scores["coarse_loss"], scores
     rec = pifu.load(tmp_path / "hd" / "model.safetensors")
     assert type(rec).__name__ == "HDReconstructor" and rec.info["step"] == 300
     view = sorted((tiny_set / "stick_000" / "views").iterdir())[0]
