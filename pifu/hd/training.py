@@ -133,6 +133,12 @@ class HDTask:
         if self.crop > full or self.crop % step:
             raise InputError(f"crop_size: expected a multiple of {step} up to the fine size {full} (or 0), "
                              f"got {cfg.crop_size}")
+        from recon.single_image_set import list_views
+
+        small = min(v.resolution for v in list_views(cfg.data, full))
+        if small < full:  # upsampled renders would teach the fine level blur
+            raise InputError(f"data {cfg.data}: has views rendered at {small} px, below the fine level's {full}; "
+                             f"render them at least that large (recon synth single-image --resolutions {full})")
         self.train_scans, self.val_scans = _split(cfg.data, full, cfg.val_scans, cfg.val_scan_names)
 
     def _dataset(self, scans, augment, seed: int, points: int) -> SingleImageDataset:

@@ -233,6 +233,15 @@ def test_both_levels_beat_the_coarse_level_alone_on_one_scan(tiny_set, tiny_conf
                           val_every=2, checkpoint_every=2, log_every=1))
     log = [json.loads(line) for line in (tmp_path / "e2e" / "metrics.jsonl").read_text().splitlines()]
     assert all("coarse_loss" in r and "fine_loss" in r for r in log if r["event"] == "train")
+    # views smaller than the fine level are refused (upsampled, they would teach it blur)
+    big = _tiny_hd(dataclasses.replace(tiny_config(), image_size=128))
+    hd_big = tmp_path / "big.json"
+    hd_big.write_text(json.dumps(hd_config_to_dict(big)))
+    big_coarse = tmp_path / "big_coarse.json"
+    big_coarse.write_text(json.dumps(config_to_dict(big.coarse)))
+    pifu.train(_cfg(tiny_set, tmp_path / "coarse128", big_coarse, steps=1, val_every=1, checkpoint_every=1))
+    with pytest.raises(InputError, match="rendered at 128 px, below the fine level's 256"):
+        pifu.hd.train(_hd_cfg(tiny_set, tmp_path / "big", tmp_path / "coarse128" / "model.safetensors", hd_big))
     # a coarse level that does not fit the config is refused by name
     with pytest.raises(InputError, match="coarse"):
         pifu.hd.train(_hd_cfg(tiny_set, tmp_path / "bad", tmp_path / "missing.safetensors", hd_file))
