@@ -226,7 +226,8 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "inference": inference,
         "mask_source": cmd.mask_source,
         "mask_offset_px": cmd.mask_offset_px,
-        "normal_source": cmd.normal_source,
+        # "none" for a model that reads no normal maps, whatever was asked
+        "normal_source": cmd.normal_source if rec.model.cfg.normal_maps else "none",
         "image_resolution": cmd.image_resolution,
         "machine": {"cpu": platform.processor() or platform.machine(), "device": cmd.device},
         "workers": cmd.workers, "backend": cmd.executor.backend,

@@ -286,6 +286,7 @@ def test_bench_digitize_end_to_end(tiny_set, tmp_path):
     assert run_bench_digitize(cfg) == 0
     record = json.loads((tmp_path / "bench" / "bench_digitize.json").read_text())
     assert record["mask_source"] == "gt" and record["summary"]["mask_iou"]["mean"] == 1.0
+    assert record["normal_source"] == "none"  # the model reads no normal maps
     assert [r["mode"] for r in record["rows"]] == ["adaptive", "dense", "adaptive"]
     assert record["summary"]["images"] == 2 and record["metrics_definition"] == "recon-metrics/1"
     assert record["summary"]["dense"]["evaluated_fraction_median"] < 1
