@@ -13,6 +13,9 @@ of their locks is held deadlocks. Spawned workers import what they need afresh
   the whole process group), so they print no tracebacks.
 * **No orphans.** A worker whose parent is gone (SIGKILL, a crash) exits within
   about a second instead of finishing its queue.
+* **The parent's numbers.** Local workers run torch at the parent's CPU thread count:
+  a float reduction's order depends on it, so a job computes bit for bit what it
+  would in the parent (a bench's rows do not change with ``--workers``).
 
 Two backends run the jobs (:class:`ExecutorConfig`, ``--backend``): ``local``, the
 spawn pool above (the default), and ``ray``, tasks on a Ray cluster (``--address``;
@@ -29,6 +32,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -76,8 +80,12 @@ def _watch_parent(parent: int) -> None:
             os._exit(1)
 
 
-def _worker_init(parent: int) -> None:
+def _worker_init(parent: int, torch_threads: Optional[int] = None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if torch_threads is not None:
+        import torch
+
+        torch.set_num_threads(torch_threads)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="recon-parent-watch").start()
 
 
@@ -115,8 +123,11 @@ def run_jobs(fn: Callable, jobs: Sequence[tuple], *, workers: int,
     # still starting (before their initializer runs) cannot print a traceback either.
     main_thread = threading.current_thread() is threading.main_thread()  # only it may set handlers
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
+    torch = sys.modules.get("torch")  # only a parent that computes with torch has a thread count to pass on
+    threads = torch.get_num_threads() if torch is not None else None
     try:
-        pool = worker_context().Pool(min(workers, len(jobs)), initializer=_worker_init, initargs=(os.getpid(),))
+        pool = worker_context().Pool(min(workers, len(jobs)), initializer=_worker_init,
+                                     initargs=(os.getpid(), threads))
     finally:
         if main_thread:
             signal.signal(signal.SIGINT, previous)

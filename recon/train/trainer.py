@@ -302,22 +302,26 @@ def train(task: TrainTask, cfg: TrainerConfig) -> dict:
     validation scores (on every rank). Raises :class:`InputError` for bad settings or
     run folders and :class:`TrainingDiverged` for a non-finite loss."""
     cfg.validate()
+    threads_before = torch.get_num_threads()  # restored after: a caller's later numbers stay its own
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    device = resolve_device(cfg.device)
-    if device.type == "cuda":
-        torch.cuda.set_device(device)
-    rank, world, dist, created = _dist_setup(device)
     try:
-        result = _train(task, cfg, device, rank, world, dist)
-        if created and dist.is_initialized():
-            # every rank is done before any tears the group down: a rank that destroys it
-            # while another still talks to it aborts the process (gloo: "terminate called")
-            dist.barrier()
-        return result
+        device = resolve_device(cfg.device)
+        if device.type == "cuda":
+            torch.cuda.set_device(device)
+        rank, world, dist, created = _dist_setup(device)
+        try:
+            result = _train(task, cfg, device, rank, world, dist)
+            if created and dist.is_initialized():
+                # every rank is done before any tears the group down: a rank that destroys it
+                # while another still talks to it aborts the process (gloo: "terminate called")
+                dist.barrier()
+            return result
+        finally:
+            if created and dist.is_initialized():
+                dist.destroy_process_group()
     finally:
-        if created and dist.is_initialized():
-            dist.destroy_process_group()
+        torch.set_num_threads(threads_before)
 
 
 def _train(task: TrainTask, cfg: TrainerConfig, device: torch.device, rank: int, world: int, dist) -> dict:

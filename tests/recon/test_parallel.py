@@ -24,6 +24,10 @@ JOBS = textwrap.dedent('''
         Path(folder, f"done_{i}").write_text("")
         return i
 
+    def torch_threads(i):
+        import torch
+        return torch.get_num_threads()
+
     def fail(i):
         if i == 2:
             raise ValueError("job 2 failed")
@@ -86,6 +90,22 @@ def test_results_and_errors_in_and_out_of_process(jobs_dir):
     for workers in (1, 2):
         with pytest.raises(ValueError, match="job 2 failed"):
             run_jobs(fail, [(i,) for i in range(5)], workers=workers)
+
+
+def test_workers_compute_at_the_parents_torch_thread_count(jobs_dir):
+    """A worker's float reductions run at the parent's thread count, so a job's numbers
+    do not depend on whether it ran in a worker (a bench's rows at --workers 1 and 2)."""
+    import torch
+
+    from slowjobs import torch_threads
+
+    before = torch.get_num_threads()
+    try:
+        for threads in (1, 3):
+            torch.set_num_threads(threads)
+            assert run_jobs(torch_threads, [(i,) for i in range(2)], workers=2) == [threads, threads]
+    finally:
+        torch.set_num_threads(before)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")

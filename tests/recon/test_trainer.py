@@ -201,7 +201,9 @@ def test_resume_after_stop_reproduces_the_uninterrupted_run(tmp_path):
     # dropout draws from torch's RNG each step and the rate drops at step 8: the resume
     # must restore the RNG, the optimizer and the schedule's step exactly
     task = dict(dropout=0.2)
-    full = train(ToyTask(**task), _cfg(tmp_path / "full"))
+    torch.set_num_threads(2)
+    full = train(ToyTask(**task), _cfg(tmp_path / "full"))  # at --threads 1
+    assert torch.get_num_threads() == 2  # the caller's thread count is back: its later numbers stay its own
     train(ToyTask(**task), _cfg(tmp_path / "part", stop_after=5))
     assert load_checkpoint(tmp_path / "part" / "checkpoint.pt")["step"] == 5
     # resumed in two more invocations, with other resume-exempt settings (workers load the data)
