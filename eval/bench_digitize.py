@@ -196,6 +196,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "iou": stat(ada, "iou"),
         "mask_iou": stat(ada, "mask_iou"),  # of the mask digitized with, against the GT mask
         "seconds_per_image": stat(ada, "seconds"),
+        "peak_rss_mb_max": max(r["peak_rss_mb"] for r in ada) if ada else None,
         "watertight_fraction": float(np.mean([r["watertight"] for r in ada])),
         # where the error lies: a frontal view hides a stride's depth; random poses are hardest
         "chamfer_cm_by_view": {v: stat([r for r in ada if r["view"] == v], "chamfer_cm")
@@ -210,6 +211,9 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
             "images": len(den),
             "seconds_per_image": stat(den, "seconds"),
             "chamfer_cm": stat(den, "chamfer_cm"),
+            "peak_rss_mb_max": max(r["peak_rss_mb"] for r in den),
+            "evaluations_median": statistics.median(d["evaluations"] for d in den),
+            "adaptive_evaluations_same_images": statistics.median(a["evaluations"] for a, _ in pairs),
             "adaptive_seconds_same_images": statistics.median(a["seconds"] for a, _ in pairs),
             "speedup_median": statistics.median(d["seconds"] / a["seconds"] for a, d in pairs),
             "evaluated_fraction_median": statistics.median(a["evaluations"] / d["evaluations"] for a, d in pairs),
@@ -300,6 +304,8 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
             "scan": it["scan"], "view": it["view"], "pose": it["pose"], "mode": "dense" if dense else "adaptive",
             "seconds": record["seconds"]["total"], "seconds_by_stage": record["seconds"],
             "evaluations": record["extraction"]["evaluations"],
+            # the process's peak resident memory while extracting (model and image features included)
+            "peak_rss_mb": record["extraction"]["peak_rss_bytes"] / 2**20,
             "chamfer_cm": m.chamfer_cm, "p2s_cm": m.p2s_cm, "normal": m.normal,
             "normal_angle_deg": m.normal_angle_deg, "iou": m.iou,
             "fscore": {str(t): v for t, v in m.fscore.items()},

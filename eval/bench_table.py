@@ -6,7 +6,7 @@ rows of a table are comparable only then, and a record of other views is refused
 name. Per record: the mean and its standard error over the views (the error bars) of
 Normal, the normal angle, P2S and Chamfer; the mean F-score at each threshold; the
 median seconds per image (adaptive extraction, and dense where the record has dense
-rows); the extraction resolution and the normal maps' source. The chart puts each
+rows); the peak resident memory while extracting (the largest over its rows); the extraction resolution and the normal maps' source. The chart puts each
 record's mean Chamfer (± its standard error) against its median seconds per image.
 """
 
@@ -69,6 +69,8 @@ def table_rows(records: list[dict], labels: list[str]) -> list[dict]:
         row["fscore"] = {t: statistics.fmean(r["fscore"][t] for r in ada if t in r["fscore"]) for t in thresholds}
         row["seconds_per_image"] = statistics.median(r["seconds"] for r in ada)
         row["dense_seconds_per_image"] = statistics.median(r["seconds"] for r in den) if den else None
+        peaks = [r["peak_rss_mb"] for r in ada + den if r.get("peak_rss_mb")]  # records before it have none
+        row["peak_rss_mb_max"] = max(peaks) if peaks else None
         rows.append(row)
     return rows
 
@@ -82,13 +84,14 @@ def _cell(stat: Optional[dict], spec: str) -> str:
 def markdown(rows: list[dict]) -> str:
     thresholds = list(rows[0]["fscore"]) if rows else []
     head = ["", "grid", "normals", "Normal", "angle (°)", "P2S (cm)", "Chamfer (cm)",
-            *[f"F@{t}" for t in thresholds], "s / image", "dense s / image"]
+            *[f"F@{t}" for t in thresholds], "s / image", "dense s / image", "peak MB"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r["label"], f"{r['resolution']}³", r["normal_source"], _cell(r["normal"], ".4f"),
                  _cell(r["normal_angle_deg"], ".1f"), _cell(r["p2s_cm"], ".2f"), _cell(r["chamfer_cm"], ".2f"),
                  *[f"{r['fscore'].get(t, float('nan')):.3f}" for t in thresholds], f"{r['seconds_per_image']:.2f}",
-                 "–" if r["dense_seconds_per_image"] is None else f"{r['dense_seconds_per_image']:.1f}"]
+                 "–" if r["dense_seconds_per_image"] is None else f"{r['dense_seconds_per_image']:.1f}",
+                 "–" if r["peak_rss_mb_max"] is None else f"{r['peak_rss_mb_max']:.0f}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -15,7 +15,8 @@ def _record(path, chamfers, seconds, views=None, dense=False, source="predicted"
              "normal_angle_deg": 20.0, "seconds": s, "fscore": {"0.5": 0.2, "1.0": 0.5}}
             for v, c, s in zip(views, chamfers, seconds)]
     if dense:
-        rows.append({**rows[0], "mode": "dense", "seconds": 99.0})
+        rows.append({**rows[0], "mode": "dense", "seconds": 99.0, "peak_rss_mb": 900.0})
+        rows[1]["peak_rss_mb"] = 500.0
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"benchmark": "recon bench digitize", "method": "pifu", "resolution": 256,
                                 "normal_source": source, "rows": rows}))
@@ -34,8 +35,9 @@ def test_the_table_gives_each_records_mean_and_standard_error(tmp_path, capsys):
     # medians over the adaptive rows; the dense row only gives its own figure
     assert pifu["seconds_per_image"] == 2.0 and pifu["dense_seconds_per_image"] == 99.0
     assert hd["dense_seconds_per_image"] is None and pifu["views"] == 3
+    assert pifu["peak_rss_mb_max"] == 900.0 and hd["peak_rss_mb_max"] is None  # the dense row's; none recorded
     md = (tmp_path / "t" / "table.md").read_text()
-    assert "| pifu | 256³ | predicted |" in md and "3.00 ± 0.58" in md and md == capsys.readouterr().out.split("wrote")[0]
+    assert "| pifu | 256³ | predicted |" in md and "3.00 ± 0.58" in md and "| 99.0 | 900 |" in md and md == capsys.readouterr().out.split("wrote")[0]
     assert (tmp_path / "t" / "table.png").stat().st_size > 0
     with pytest.raises(OutputExistsError, match="already exists; pass --force"):
         run_bench_table(BenchTableConfig(records=(a, b), output_dir=tmp_path / "t"))

@@ -290,6 +290,9 @@ def test_bench_digitize_end_to_end(tiny_set, tmp_path):
     assert [r["mode"] for r in record["rows"]] == ["adaptive", "dense", "adaptive"]
     assert record["summary"]["images"] == 2 and record["metrics_definition"] == "recon-metrics/1"
     assert record["summary"]["dense"]["evaluated_fraction_median"] < 1
+    dense = record["summary"]["dense"]
+    assert dense["adaptive_evaluations_same_images"] < dense["evaluations_median"] == 64**3
+    assert record["summary"]["peak_rss_mb_max"] > 100  # a process holding torch and a model: wired, not left 0
     # breakdowns: the stick figure's meta.json names no pose; the two views are apart
     chamfers = [r["chamfer_cm"] for r in record["rows"] if r["mode"] == "adaptive"]
     assert record["summary"]["chamfer_cm_by_pose"] == {
@@ -306,7 +309,7 @@ def test_bench_digitize_end_to_end(tiny_set, tmp_path):
     again = json.loads((tmp_path / "par" / "bench_digitize.json").read_text())
     def untimed(value):
         if isinstance(value, dict):
-            return {k: untimed(v) for k, v in value.items() if k not in ("seconds", "seconds_by_stage", "mask_seconds")}
+            return {k: untimed(v) for k, v in value.items() if k not in ("seconds", "seconds_by_stage", "mask_seconds", "peak_rss_mb")}
         return value
 
     assert [untimed(r) for r in again["rows"]] == [untimed(r) for r in record["rows"]]
