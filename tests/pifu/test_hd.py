@@ -245,3 +245,40 @@ def test_both_levels_beat_the_coarse_level_alone_on_one_scan(tiny_set, tiny_conf
     # a coarse level that does not fit the config is refused by name
     with pytest.raises(InputError, match="coarse"):
         pifu.hd.train(_hd_cfg(tiny_set, tmp_path / "bad", tmp_path / "missing.safetensors", hd_file))
+
+
+EXAMPLE = __import__("pathlib").Path(__file__).parents[2] / "examples" / "digitize"
+
+
+def test_the_shipped_pifuhd_model_digitizes_the_shipped_example(tmp_path):
+    """`recon digitize --method pifuhd` with the shipped two-level model: a watertight
+    mesh in the camera's world frame, close to the example's GT scan, with the model
+    file's calibrated settings and the normal net it bundles."""
+    from dataclasses import asdict
+
+    from eval.metrics import EvalConfig, evaluate_meshes
+    from pifu.hd import SHIPPED_CHECKPOINT, load
+    from recon.cli import main
+    from recon.io import read_mesh
+
+    assert SHIPPED_CHECKPOINT.is_file()
+    out = tmp_path / "person.ply"
+    assert main(["digitize", str(EXAMPLE / "rgb.png"), "--mask", str(EXAMPLE / "mask.png"), "--camera",
+                 str(EXAMPLE / "camera.json"), "--method", "pifuhd", "-o", str(out), "--resolution", "128",
+                 "--stats", str(tmp_path / "s.json")]) == 0
+    mesh = read_mesh(out)
+    assert mesh.is_watertight and mesh.volume > 0
+    record = json.loads((tmp_path / "s.json").read_text())
+    shipped = load()
+    assert record["method"] == "pifuhd" and record["inference"] == asdict(shipped.inference)
+    assert shipped.normal_net is not None  # the file bundles the normal net it was trained on
+    m = evaluate_meshes(mesh, read_mesh(EXAMPLE / "scan.ply"), EvalConfig(normal=False, iou=False, samples=20_000))
+    assert m.chamfer_cm < HD_CHAMFER_BOUND_CM, m.chamfer_cm
+
+
+#: The shipped PIFuHD (level 0.55, depth margin 5 cm, no fill; calibrated on the two
+#: validation scans) measured 3.86 cm on the shipped example at 128^3 (the single level:
+#: 3.20 cm on this view; over the 80 held-out views see docs/BENCHMARKS.md); the bound
+#: leaves room for floating-point differences between machines, and a wrong frame or
+#: broken weights land far above it.
+HD_CHAMFER_BOUND_CM = 4.6
