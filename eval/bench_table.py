@@ -6,8 +6,9 @@ rows of a table are comparable only then, and a record of other views is refused
 name. Per record: the mean and its standard error over the views (the error bars) of
 Normal, the normal angle, P2S and Chamfer; the mean F-score at each threshold; the
 median seconds per image (adaptive extraction, and dense where the record has dense
-rows); the peak resident memory while extracting (the largest over its rows); the extraction resolution and the normal maps' source. The chart puts each
-record's mean Chamfer (± its standard error) against its median seconds per image.
+rows); the peak resident memory while extracting (the largest over its rows); the
+extraction resolution and the normal maps' source. The chart puts each record's mean
+Chamfer (± its standard error) against its median seconds per image.
 """
 
 from __future__ import annotations

@@ -309,7 +309,8 @@ def test_bench_digitize_end_to_end(tiny_set, tmp_path):
     again = json.loads((tmp_path / "par" / "bench_digitize.json").read_text())
     def untimed(value):
         if isinstance(value, dict):
-            return {k: untimed(v) for k, v in value.items() if k not in ("seconds", "seconds_by_stage", "mask_seconds", "peak_rss_mb")}
+            timed = ("seconds", "seconds_by_stage", "mask_seconds", "peak_rss_mb")
+            return {k: untimed(v) for k, v in value.items() if k not in timed}
         return value
 
     assert [untimed(r) for r in again["rows"]] == [untimed(r) for r in record["rows"]]

@@ -4,6 +4,7 @@ that beats the coarse level alone; the coarse level's normal-map input (pifu.con
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -247,7 +248,7 @@ def test_both_levels_beat_the_coarse_level_alone_on_one_scan(tiny_set, tiny_conf
         pifu.hd.train(_hd_cfg(tiny_set, tmp_path / "bad", tmp_path / "missing.safetensors", hd_file))
 
 
-EXAMPLE = __import__("pathlib").Path(__file__).parents[2] / "examples" / "digitize"
+EXAMPLE = Path(__file__).parents[2] / "examples" / "digitize"
 
 
 def test_the_shipped_pifuhd_model_digitizes_the_shipped_example(tmp_path):
