@@ -61,6 +61,11 @@ class BenchDigitizeConfig:
         metadata={"help": "for a model that reads normal maps: the normal net's (as recon digitize gives them) or "
                           "the scan's true normals along each pixel's ray (the upper bound of PIFuHD's Table 1)"},
     )
+    body_source: Literal["fit", "gt", "alone"] = field(
+        default="fit",
+        metadata={"help": "for --method body-guided: the body fitted to each image (as recon digitize fits it), the "
+                          "scan's true body (the upper bound), or the fitted body alone scored as the mesh"},
+    )
     mask_offset_px: int = field(
         default=0,
         metadata={"help": "grow (> 0) or shrink (< 0) that mask by this many pixels of the fed image (a disk), to "
@@ -204,7 +209,15 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "chamfer_cm_by_pose": {p: {"images": sum(r["pose"] == p for r in ada),
                                    **stat([r for r in ada if r["pose"] == p], "chamfer_cm")}
                                for p in sorted({r["pose"] for r in ada})},
+        # every metric per pose bucket: body guidance is for the poses one image cannot resolve
+        "by_pose": {p: {"images": len(rs), "chamfer_cm": stat(rs, "chamfer_cm"), "p2s_cm": stat(rs, "p2s_cm"),
+                        "normal": stat(rs, "normal"), "fscore_1cm": stat(rs, lambda r: r["fscore"].get("1.0")),
+                        "seconds_per_image": stat(rs, "seconds")}
+                    for p in sorted({r["pose"] for r in ada}) for rs in [[r for r in ada if r["pose"] == p]]},
     }
+    bodies = [r["body"] for r in ada if "body" in r]
+    if bodies:
+        summary["body_used_fraction"] = float(np.mean([b["used"] for b in bodies]))
     if den:
         pairs = [(a, d) for d in den for a in ada if (a["scan"], a["view"]) == (d["scan"], d["view"])]
         summary["dense"] = {
@@ -230,6 +243,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "inference": inference,
         "mask_source": cmd.mask_source,
         "mask_offset_px": cmd.mask_offset_px,
+        **({"body_source": cmd.body_source} if cmd.method == "body-guided" else {}),
         # "none" for a model that reads no normal maps, whatever was asked
         "normal_source": cmd.normal_source if rec.model.cfg.normal_maps else "none",
         "image_resolution": cmd.image_resolution,
@@ -289,11 +303,15 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
     t_mask = time.perf_counter() - t_mask
     rows, inference = [], None
     normal_maps = true_normals(str(it["gt"])) if cmd.normal_source == "gt" else None
+    guided = cmd.method == "body-guided"
+    body = {"body": _gt_body(str(it["gt"]))} if guided and cmd.body_source == "gt" else {}
+    if guided and cmd.body_source == "alone":
+        return k, [_body_alone_row(rec, it, mask, cam, depth, mask_iou)], None
     for dense in [False] + ([True] if k < cmd.dense_images else []):
         result = rec.digitize(it["image"], mask, cam,
                               extract=ExtractConfig(resolution=cmd.resolution, dense=dense,
                                                     interpolation=cmd.interpolation), post=cmd.post, colors=False,
-                              subject_depth_m=depth, normal_maps=normal_maps, **cmd.surface.as_kwargs())
+                              subject_depth_m=depth, normal_maps=normal_maps, **body, **cmd.surface.as_kwargs())
         mesh, record = result.mesh, result.record
         m = evaluate_meshes(mesh, _gt_mesh(str(it["gt"])), EvalConfig())
         if cmd.keep_meshes and not dense:
@@ -312,8 +330,42 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
             "watertight": record["watertight"], "faces": record["faces"],
             "fill": record["fill"], "mask_iou": mask_iou, "mask_seconds": t_mask,
             "components_removed": _components_removed(record),
+            **({"body": record["body"]} if "body" in record else {}),
         })
     return k, rows, inference
+
+
+@functools.lru_cache(maxsize=2)
+def _gt_body(gt_path: str):
+    """``(vertices, faces)`` of the anny body a held-out scan was made on (world frame)."""
+    from pifu.body_data import scan_body
+
+    b = scan_body(Path(gt_path).parent)
+    return b.vertices, b.faces
+
+
+def _body_alone_row(rec, it: dict, mask, cam, depth, mask_iou: float) -> dict:
+    """A row scoring the body fitted to a view as the reconstruction itself."""
+    import trimesh
+
+    from recon.image import load_subject
+
+    from .metrics import EvalConfig, evaluate_meshes
+
+    t0 = time.perf_counter()
+    loaded = load_subject(it["image"], mask)
+    fit = rec.fit_body(rec.prepare(loaded, cam, subject_depth_m=depth))
+    seconds = time.perf_counter() - t0
+    from pifu.body_features import main_component
+
+    body = trimesh.Trimesh(*main_component(fit.posed.vertices, fit.posed.faces), process=False)  # skin only
+    m = evaluate_meshes(body, _gt_mesh(str(it["gt"])), EvalConfig())
+    return {"scan": it["scan"], "view": it["view"], "pose": it["pose"], "mode": "adaptive", "seconds": seconds,
+            "seconds_by_stage": {"body_fit": fit.seconds, "total": seconds}, "evaluations": 0, "peak_rss_mb": 0.0,
+            "chamfer_cm": m.chamfer_cm, "p2s_cm": m.p2s_cm, "normal": m.normal, "normal_angle_deg": m.normal_angle_deg,
+            "iou": m.iou, "fscore": {str(t): v for t, v in m.fscore.items()}, "watertight": bool(body.is_watertight),
+            "faces": len(body.faces), "fill": None, "mask_iou": mask_iou, "mask_seconds": 0.0,
+            "components_removed": None, "body": {"source": "fitted", "used": True, "silhouette_iou": fit.silhouette_iou}}
 
 
 def true_normals(gt_path: str):

@@ -130,10 +130,16 @@ def run_calibrate(cmd: CalibrateConfig) -> int:
 
 @functools.lru_cache(maxsize=2)
 def _model(checkpoint: Optional[Path]):
-    """The model, loaded once per process (a worker scores many views)."""
+    """The model, loaded once per process (a worker scores many views); a body-guided one
+    digitizes with the body fitted to each view (one fit per view, kept across settings)."""
     import pifu
 
-    return pifu.load(checkpoint)
+    rec = pifu.load(checkpoint)
+    if getattr(rec.model.cfg, "body_features", False):
+        from pifu import guided
+
+        rec = guided.load(checkpoint)
+    return rec
 
 
 def calibrate_view(cmd: CalibrateConfig, k: int, view, settings: list) -> tuple[int, list[float]]:

@@ -13,6 +13,7 @@ from recon.parallel import ExecutorConfig
 
 from .bench_compare import BenchCompareConfig
 from .bench_table import BenchTableConfig
+from .bench_body import BenchFitBodyConfig
 from .bench_digitize import BenchDigitizeConfig
 from .bench_normals import BenchNormalsConfig
 from .bench_segment import BenchSegmentConfig
@@ -251,6 +252,16 @@ class BenchDigitizeCommand(BenchDigitizeConfig):
         from .bench_digitize import run_bench_digitize
 
         return run_bench_digitize(self)
+
+
+@dataclass
+class BenchFitBodyCommand(BenchFitBodyConfig):
+    """Benchmark body fitting on held-out views: joint and vertex errors, limb depth order, seconds (JSON)."""
+
+    def main(self) -> int:
+        from .bench_body import run_bench_fit_body
+
+        return run_bench_fit_body(self)
 
 
 @dataclass

@@ -22,6 +22,7 @@ __all__ = [
     "NAMED_CONFIGS",
     "named_config",
     "same_but_normals",
+    "same_but_inputs",
     "config_to_dict",
     "config_from_dict",
     "inference_from_dict",
@@ -29,10 +30,12 @@ __all__ = [
     "READABLE_FORMATS",
 ]
 
-CONFIG_FORMAT = "recon-pifu-config/6"
+CONFIG_FORMAT = "recon-pifu-config/7"
 #: Earlier formats :func:`config_from_dict` still reads, with the fields they lack at
-#: their defaults (/5: no ``normal_maps``, so an RGB-only model, as it was).
-READABLE_FORMATS = {"recon-pifu-config/5": {"normal_maps": False}}
+#: their defaults (/5: no ``normal_maps``, so an RGB-only model, as it was; /6: no
+#: ``body_features``).
+READABLE_FORMATS = {"recon-pifu-config/5": {"normal_maps": False, "body_features": False},
+                    "recon-pifu-config/6": {"body_features": False}}
 
 
 @dataclass
@@ -119,6 +122,11 @@ class PifuConfig:
         metadata={"help": "the encoder also sees front and back normal maps of the subject (PIFuHD: 9 input channels, "
                           "RGB then front xyz then back xyz; pifu.normals predicts them)"},
     )
+    body_features: bool = field(
+        default=False,
+        metadata={"help": "the head also sees local features of a body model fitted to the image at each point "
+                          "(signed distance, normal, gaps to the body's front and back: pifu.body_features; ICON)"},
+    )
 
     def validate(self) -> None:
         if self.image_size < 32 or self.image_size % (8 * self.encoder.downsample):
@@ -142,8 +150,12 @@ class PifuConfig:
     @property
     def feature_dim(self) -> int:
         """Input width of the head: image features, the depth and its sin/cos encoding,
-        and (``depth_maps``) the gaps to the predicted front and back depths, in this order."""
-        return self.encoder.channels + 1 + 2 * self.depth_frequencies + (2 if self.depth_maps else 0)
+        (``depth_maps``) the gaps to the predicted front and back depths and
+        (``body_features``) the body's features, in this order."""
+        from .body_features import BODY_FEATURE_DIM
+
+        return (self.encoder.channels + 1 + 2 * self.depth_frequencies + (2 if self.depth_maps else 0)
+                + (BODY_FEATURE_DIM if self.body_features else 0))
 
 
 @dataclass
@@ -211,13 +223,19 @@ def _paper_normals() -> PifuConfig:
     return PifuConfig(name="paper-normals", normal_maps=True)
 
 
-NAMED_CONFIGS = {"paper": PifuConfig, "small": _small, "paper-normals": _paper_normals, "small-normals": _small_normals}
+def _small_body() -> PifuConfig:
+    return dataclasses.replace(_small(), name="small-body", body_features=True)
+
+
+NAMED_CONFIGS = {"paper": PifuConfig, "small": _small, "paper-normals": _paper_normals, "small-normals": _small_normals,
+                 "small-body": _small_body}
 
 
 def named_config(name: str) -> PifuConfig:
     """``"paper"`` (PIFu's size, about 15.6 M parameters), ``"small"`` (trains on a CPU;
-    with depth maps), and each of them with normal maps (``"paper-normals"``, PIFuHD's
-    coarse level; ``"small-normals"``)."""
+    with depth maps), each of them with normal maps (``"paper-normals"``, PIFuHD's
+    coarse level; ``"small-normals"``), and ``"small-body"``: the small one reading a
+    fitted body's features (the body-guided method)."""
     if name not in NAMED_CONFIGS:
         raise InputError(f"config: expected one of {sorted(NAMED_CONFIGS)}, got {name!r}")
     cfg = NAMED_CONFIGS[name]()
@@ -231,6 +249,18 @@ def same_but_normals(without: PifuConfig, with_normals: PifuConfig) -> bool:
     a = dataclasses.replace(without, name="", normal_maps=True)
     return with_normals.normal_maps and not without.normal_maps and \
         config_to_dict(a) == config_to_dict(dataclasses.replace(with_normals, name=""))
+
+
+def same_but_inputs(narrow: PifuConfig, wide: PifuConfig) -> bool:
+    """Whether ``wide`` is ``narrow`` plus normal maps and/or body features (names
+    aside): the model whose weights :func:`pifu.model.state_for_wider_input` can start
+    it from (the new inputs' weights at zero)."""
+    if (narrow.normal_maps and not wide.normal_maps) or (narrow.body_features and not wide.body_features):
+        return False
+    if (narrow.normal_maps, narrow.body_features) == (wide.normal_maps, wide.body_features):
+        return False
+    a = dataclasses.replace(narrow, name="", normal_maps=wide.normal_maps, body_features=wide.body_features)
+    return config_to_dict(a) == config_to_dict(dataclasses.replace(wide, name=""))
 
 
 def config_to_dict(cfg: Any) -> dict:

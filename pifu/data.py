@@ -28,6 +28,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,6 +39,9 @@ from recon.single_image_set import SetView, list_views
 
 from .frame import ViewFrame
 from .image import crop_square, subject_box, to_network_input
+
+if TYPE_CHECKING:
+    from .body_data import BodyNoiseConfig
 
 __all__ = ["SamplingConfig", "AugmentConfig", "occupancy_samples", "hull_samples", "depth_maps", "front_back_maps",
            "SingleImageDataset"]
@@ -304,14 +308,21 @@ class SingleImageDataset:
     ``frame`` (the :class:`ViewFrame`, for tests and visualisation) and, with ``depth_map_size``,
     ``depth`` (2, D, D) float32, the true front/back depth maps (NaN off the scan);
     with ``normal_map_size``, ``normals`` (6, D, D) float32, the true front/back
-    normals (:func:`front_back_maps`) and ``mask`` (S, S) bool, the true silhouette.
-    With ``sampling=None`` an item has no points (an image-to-image task)."""
+    normals (:func:`front_back_maps`) and ``mask`` (S, S) bool, the true silhouette;
+    with ``body`` (a :class:`~pifu.body_data.BodyNoiseConfig`), ``body`` (N, 6) float32,
+    the features (:mod:`pifu.body_features`) of the scan's body, perturbed as the
+    setting says, at the points. With ``sampling=None`` an item has no points (an
+    image-to-image task)."""
 
     def __init__(self, root: Path, image_size: int, margin: float, sampling: SamplingConfig | None,
                  augment: AugmentConfig | None = None, *, scans: list[str] | None = None, seed: int = 0,
-                 preload: bool = True, depth_map_size: int = 0, normal_map_size: int = 0) -> None:
+                 preload: bool = True, depth_map_size: int = 0, normal_map_size: int = 0,
+                 body: "BodyNoiseConfig | None" = None) -> None:
         if sampling is not None:
             sampling.validate()
+        if body is not None:
+            body.validate()
+        self.body = body
         self.views = list_views(root, image_size, scans)
         self.image_size, self.margin = int(image_size), float(margin)
         self.sampling, self.augment = sampling, augment or AugmentConfig.none()
@@ -322,6 +333,7 @@ class SingleImageDataset:
         self._samples: dict[Path, dict] = {}
         self._hull: dict[Path, dict] = {}
         self._images: dict[int, tuple] = {}
+        self._bodies: dict[Path, dict] = {}
         if preload and sampling is not None:
             for rec in self.views:
                 self.samples(rec.scan_dir)
@@ -343,6 +355,14 @@ class SingleImageDataset:
         if scan_dir not in self._hull:
             self._hull[scan_dir] = hull_samples(scan_dir, self.sampling)
         return self._hull[scan_dir]
+
+    def bodies(self, scan_dir: Path) -> dict:
+        """The scan's exact and perturbed bodies (:func:`pifu.body_data.scan_bodies`)."""
+        if scan_dir not in self._bodies:
+            from .body_data import scan_bodies
+
+            self._bodies[scan_dir] = scan_bodies(scan_dir, self.body)
+        return self._bodies[scan_dir]
 
     def query(self, scan_dir: Path) -> MeshQuery:
         """The scan's mesh queries (for :func:`depth_maps`), built once."""
@@ -408,6 +428,13 @@ class SingleImageDataset:
             points, labels = self._points(scan_dir, frame, m, rng)
             item["points"] = torch.from_numpy(points.astype(np.float32))
             item["labels"] = torch.from_numpy(labels.astype(np.float32))
+            if self.body is not None:  # drawn after the points, so the streams above stay as they were
+                from .body_features import BodyFeatures
+
+                bodies = self.bodies(scan_dir)
+                k, shift = self.body.pick(len(bodies["vertices"]), frame.R, rng)
+                feats = BodyFeatures(bodies["vertices"][k] + shift, bodies["faces"], frame, name=f"{scan_dir.name} body")
+                item["body"] = torch.from_numpy(feats.at(points))
         if self.depth_map_size:
             item["depth"] = torch.from_numpy(depth_maps(self.query(scan_dir), frame, self.depth_map_size))
         if self.normal_map_size:

@@ -63,12 +63,14 @@ from recon.field import Bounds, Field, FieldKind
 from recon.image import MAX_IMAGE_PIXELS, LoadedImage, load_subject, write_mask
 from recon.pipeline import MeshResult, MethodField, field_to_mesh, rigid_transform
 
+from .body_features import BodyFeatures
 from .config import InferenceConfig, PifuConfig
 from .frame import ViewFrame
 from .image import crop_square, subject_box, to_network_input
 from .model import PixelAlignedIF
 
 __all__ = ["PifuField", "PreparedImage", "Reconstructor", "prepare_image", "image_camera", "segmenter_of",
+           "output_transform",
            "SEGMENTERS", "AUTO_AGREEMENT_IOU", "DEFAULT_SUBJECT_SIZE_M",
            "FILL_GRID", "FILL_DEPTHS", "CARVE_EDGE_M"]
 
@@ -100,9 +102,17 @@ class PifuField(Field):
     fill floor (module doc)."""
 
     def __init__(self, model: PixelAlignedIF, maps: list[torch.Tensor], frame: ViewFrame,
-                 inference: InferenceConfig | None = None, *, mask: np.ndarray | None = None) -> None:
+                 inference: InferenceConfig | None = None, *, mask: np.ndarray | None = None,
+                 body: BodyFeatures | None = None) -> None:
         inference = inference or InferenceConfig()
         inference.validate()
+        reads_body = getattr(model.cfg, "body_features", False)  # a PIFuHD model's config has none
+        if reads_body and body is None:
+            raise InputError(f"body: this model ({model.cfg.name!r}) reads a body's features; expected a body fitted "
+                             f"to the image (pifu.body_features.BodyFeatures)")
+        if body is not None and not reads_body:
+            raise InputError(f"body: this model ({model.cfg.name!r}) reads no body features (expected none)")
+        self.body = body
         if inference.depth_margin_m is not None and model.depth_head is None:
             raise InputError(f"depth_margin_m {inference.depth_margin_m}: this model ({model.cfg.name!r}) predicts no "
                              f"depth maps to carve with (expected no margin)")
@@ -139,11 +149,14 @@ class PifuField(Field):
     def normalized_occupancy(self, n: torch.Tensor) -> torch.Tensor:
         """Occupancy (N,) at normalised view points (N, 3), carved, before any fill."""
         keep = (n.abs() <= 1).all(1)
+        body = None
+        if self.body is not None:
+            body = torch.from_numpy(self.body.at(n.detach().cpu().numpy()))[None].to(n.device)
         if self._margin is None:
-            occ = self.model.query(self.maps, n[None]).float()[0]
+            occ = self.model.query(self.maps, n[None], body=body).float()[0]
         else:
             # the last stack's depths, looked up with the features the occupancy comes from
-            occ, front, back = (t.float()[0] for t in self.model.query_with_depth(self.maps, n[None]))
+            occ, front, back = (t.float()[0] for t in self.model.query_with_depth(self.maps, n[None], body))
             c = self._carve_depth(n[:, 2], front, back)
             keep &= c > -10 * self._edge
             occ = occ * torch.sigmoid(c / self._edge)
@@ -254,6 +267,22 @@ def upright_transform(loaded: LoadedImage, full_frame: ViewFrame) -> np.ndarray:
     x_mid = ((cols[0] + cols[-1] + 1) / 2 - full_frame.cx) / full_frame.scale
     y_feet = (rows[-1] + 1 - full_frame.cy) / full_frame.scale
     return rigid_transform(np.diag([1.0, -1.0, -1.0]), np.array([-x_mid, y_feet, 0.0]))
+
+
+def output_transform(prepared: PreparedImage, output_frame: str = "upright") -> tuple[np.ndarray, str]:
+    """``(to_world (4, 4), frame name)``: the crop's camera metres → the output frame of
+    a mesh (the module doc): the camera's world with a camera, else ``output_frame``."""
+    if output_frame not in OUTPUT_FRAMES:
+        raise InputError(f"output_frame: expected one of {list(OUTPUT_FRAMES)}, got {output_frame!r}")
+    frame = prepared.frame
+    # camera metres -> world: X = R^T (Xc - t)
+    base = rigid_transform(frame.R.T, -frame.R.T @ frame.t)
+    if prepared.camera is not None:
+        return base, "camera world frame"
+    if output_frame == "upright":
+        return upright_transform(prepared.loaded, prepared.full_frame) @ base, \
+            "upright (x right, y up, feet at y = 0, facing +Z; m)"
+    return base, "image orthographic camera frame (x right, y down, z away; m)"
 
 
 def prepare_image(loaded: LoadedImage, cfg: PifuConfig, camera=None, *, subject_depth_m: float | None = None,
@@ -398,16 +427,19 @@ class Reconstructor:
 
     @torch.no_grad()
     def encode(self, prepared: PreparedImage, inference: InferenceConfig | None = None, *,
-               normal_maps=None) -> PifuField:
+               normal_maps=None, body=None) -> PifuField:
         """The occupancy field of one prepared image, in its camera frame. A model with
-        normal maps reads ``normal_maps`` (:meth:`normals_of`) or the normal net's."""
+        normal maps reads ``normal_maps`` (:meth:`normals_of`) or the normal net's; a
+        model with body features reads ``body``, ``(vertices (V, 3), faces (F, 3))`` of a
+        body in the image camera's world frame (metres)."""
         img = prepared.image[None].to(self.device)
         if self.config.normal_maps:
             img = torch.cat([img, self.normals_of(prepared, img, self.config.image_size, normal_maps)], 1)
         if self.device.type == "cpu" and self.config.encoder.channels >= 64:  # as in training (pifu.training)
             img = img.contiguous(memory_format=torch.channels_last)
+        features = None if body is None else BodyFeatures(body[0], body[1], prepared.frame)
         return PifuField(self.model, self.model.encode(img), prepared.frame, inference or self.inference,
-                         mask=prepared.mask)
+                         mask=prepared.mask, body=features)
 
     def save(self, path: Path, *, inference: InferenceConfig | None = None, info: dict | None = None) -> Path:
         """Write this model with other inference settings or info (``recon calibrate``)."""
@@ -420,7 +452,7 @@ class Reconstructor:
               subject_depth_m: float | None = None, subject_size_m: float = DEFAULT_SUBJECT_SIZE_M,
               max_image_pixels: int | None = MAX_IMAGE_PIXELS, output_frame: str = "upright",
               save_mask: str | Path | None = None, segmenter: str = "auto",
-              segmenter_weights: str | Path | None = None, normal_maps=None, **overrides) -> MethodField:
+              segmenter_weights: str | Path | None = None, normal_maps=None, body=None, **overrides) -> MethodField:
         """Image file → the field with its world transform and vertex colours, for
         :func:`recon.pipeline.field_to_mesh`. ``mask``: a mask file, or an (H, W) array of
         the image's size (default: the image's alpha, else GrabCut; see
@@ -431,8 +463,10 @@ class Reconstructor:
         or matte is segmented (:func:`segmenter_of`; ``segmenter_weights``: the learned
         segmenter's file, default the shipped one). ``normal_maps``: for a model with
         normal maps, ``(frame, size) -> (6, size, size)`` normals to read instead of the
-        normal net's (:meth:`normals_of`; a benchmark's upper bound).
-        ``overrides``: :meth:`settings`."""
+        normal net's (:meth:`normals_of`; a benchmark's upper bound). ``body``: for a
+        model with body features, ``(vertices (V, 3), faces (F, 3))`` of the body in the
+        image camera's world frame, or a callable ``prepared -> (vertices, faces)``
+        (:mod:`pifu.guided` fits one). ``overrides``: :meth:`settings`."""
         if output_frame not in OUTPUT_FRAMES:
             raise InputError(f"output_frame: expected one of {list(OUTPUT_FRAMES)}, got {output_frame!r}")
         inference = self.settings(**overrides)
@@ -443,17 +477,14 @@ class Reconstructor:
             loaded.notes.append(f"image {image}: the mask used is saved in {save_mask}")
         prepared = self.prepare(loaded, camera, subject_depth_m=subject_depth_m, subject_size_m=subject_size_m)
         t_prep = time.perf_counter()
-        fld = self.encode(prepared, inference, normal_maps=normal_maps)
+        if callable(body):
+            body = body(prepared)
+        t_body = time.perf_counter()
+        fld = self.encode(prepared, inference, normal_maps=normal_maps, body=body)
         t_enc = time.perf_counter()
         frame = prepared.frame
-        # camera metres -> world: X = R^T (Xc - t)
-        base = to_world = rigid_transform(frame.R.T, -frame.R.T @ frame.t)
-        frame_name = "camera world frame"
-        if camera is None and output_frame == "upright":
-            to_world = upright_transform(loaded, prepared.full_frame) @ base
-            frame_name = "upright (x right, y up, feet at y = 0, facing +Z; m)"
-        elif camera is None:
-            frame_name = "image orthographic camera frame (x right, y down, z away; m)"
+        base = rigid_transform(frame.R.T, -frame.R.T @ frame.t)
+        to_world, frame_name = output_transform(prepared, output_frame)
         from_world = base @ np.linalg.inv(to_world)  # output frame -> the image camera's world
         record = {
             "image": str(image),
@@ -469,11 +500,13 @@ class Reconstructor:
             fld, to_world=to_world,
             # the colours are looked up in the image camera's own world frame
             colors=lambda vertices: _image_colours(prepared, vertices @ from_world[:3, :3].T + from_world[:3, 3]),
-            frame=frame_name, record=record, seconds={"prepare": t_prep - t0, "encode": t_enc - t_prep}, notes=list(loaded.notes))
+            frame=frame_name, record=record, notes=list(loaded.notes),
+            seconds={"prepare": t_prep - t0, **({"body": t_body - t_prep} if body is not None else {}),
+                     "encode": t_enc - t_body})
 
     def digitize(self, image: str | Path, mask: str | Path | np.ndarray | None = None, camera=None, *,
                  extract=None, post=None, colors: bool = True, subject_depth_m: float | None = None,
-                 subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, normal_maps=None, **overrides) -> MeshResult:
+                 subject_size_m: float = DEFAULT_SUBJECT_SIZE_M, normal_maps=None, body=None, **overrides) -> MeshResult:
         """Image file → mesh in the world frame and its record, through the shared
         pipeline (:func:`recon.pipeline.field_to_mesh`). ``extract``: an
         :class:`recon.extract.ExtractConfig` (default: adaptive, 256); ``post``: a
@@ -482,7 +515,7 @@ class Reconstructor:
         from recon.post import PostConfig
 
         source = self.field(image, mask, camera, subject_depth_m=subject_depth_m, subject_size_m=subject_size_m,
-                            normal_maps=normal_maps, **overrides)
+                            normal_maps=normal_maps, body=body, **overrides)
         from recon.post import digitize_post
 
         return field_to_mesh(source, extract or ExtractConfig(resolution=256), post or digitize_post(),

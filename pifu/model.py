@@ -139,24 +139,28 @@ class PixelAlignedIF(nn.Module):
         d = sample_pixel_features(m[:, c : c + 2], xy)
         return d[:, 0], d[:, 1]
 
-    def query(self, maps: list[torch.Tensor], points: torch.Tensor, *, all_stacks: bool = False, logits: bool = False):
+    def query(self, maps: list[torch.Tensor], points: torch.Tensor, *, all_stacks: bool = False, logits: bool = False,
+              body: torch.Tensor | None = None):
         """Occupancy at normalised view points (B, N, 3): (B, N) from the last stack, or
-        a list over stacks with ``all_stacks`` (intermediate supervision)."""
+        a list over stacks with ``all_stacks`` (intermediate supervision). ``body``
+        (B, N, BODY_FEATURE_DIM): the body features at the points, for a model with
+        ``body_features`` (:mod:`pifu.body_features`)."""
         if points.ndim != 3 or points.shape[-1] != 3:
             raise ValueError(f"points: expected shape (B, N, 3), got {tuple(points.shape)}")
         zn = points[..., 2].to(maps[0].dtype)
         z = self.depth_features(zn)
         chosen = maps if all_stacks else maps[-1:]
-        out = [self.head(self._head_input(m, points, zn, z)[0], logits) for m in chosen]
+        out = [self.head(self._head_input(m, points, zn, z, body)[0], logits) for m in chosen]
         return out if all_stacks else out[0]
 
-    def query_hidden(self, maps: list[torch.Tensor], points: torch.Tensor, layer: int, *, logits: bool = False):
+    def query_hidden(self, maps: list[torch.Tensor], points: torch.Tensor, layer: int, *, logits: bool = False,
+                     body: torch.Tensor | None = None):
         """The last stack's occupancy (B, N) at normalised view points (B, N, 3) and the
         head's hidden activation (B, H, N) of ``layer`` there (PIFuHD's Ω)."""
         if points.ndim != 3 or points.shape[-1] != 3:
             raise ValueError(f"points: expected shape (B, N, 3), got {tuple(points.shape)}")
         zn = points[..., 2].to(maps[0].dtype)
-        f = self._head_input(maps[-1], points, zn, self.depth_features(zn))[0]
+        f = self._head_input(maps[-1], points, zn, self.depth_features(zn), body)[0]
         return self.head.forward_with_hidden(f, layer, logits)
 
     def depth_bounds_of(self, maps: list[torch.Tensor], xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -167,7 +171,7 @@ class PixelAlignedIF(nn.Module):
     def batch_size(maps: list[torch.Tensor]) -> int:
         return maps[0].shape[0]
 
-    def query_with_depth(self, maps: list[torch.Tensor], points: torch.Tensor):
+    def query_with_depth(self, maps: list[torch.Tensor], points: torch.Tensor, body: torch.Tensor | None = None):
         """The last stack's occupancy (B, N) at normalised view points (B, N, 3), with
         the predicted (front, back) depths, each (B, N), at their pixels (one lookup for
         both; a model with ``depth_maps``)."""
@@ -176,39 +180,53 @@ class PixelAlignedIF(nn.Module):
         if points.ndim != 3 or points.shape[-1] != 3:
             raise ValueError(f"points: expected shape (B, N, 3), got {tuple(points.shape)}")
         zn = points[..., 2].to(maps[0].dtype)
-        f, front, back = self._head_input(maps[-1], points, zn, self.depth_features(zn))
+        f, front, back = self._head_input(maps[-1], points, zn, self.depth_features(zn), body)
         return self.head(f, False), front, back
 
-    def _head_input(self, m: torch.Tensor, points: torch.Tensor, zn: torch.Tensor, z: torch.Tensor):
+    def _head_input(self, m: torch.Tensor, points: torch.Tensor, zn: torch.Tensor, z: torch.Tensor,
+                    body: torch.Tensor | None = None):
         """One stack's head input (B, D, N) at ``points``, and (with ``depth_maps``) the
         predicted (front, back) depths (B, N) sampled with it, else None."""
         c = self.cfg.encoder.channels
         f = sample_pixel_features(m, points[..., :2])  # every channel: slicing first would copy the maps
-        if self.depth_head is None:
-            return torch.cat([f[:, :c], z], 1), None, None
-        u = self.cfg.depth_gap_unit
-        front, back = f[:, c], f[:, c + 1]
-        gaps = [((zn - front) / u)[:, None], ((back - zn) / u)[:, None]]
-        return torch.cat([f[:, :c], z, *gaps], 1), front, back
+        parts = [f[:, :c], z]
+        front = back = None
+        if self.depth_head is not None:
+            u = self.cfg.depth_gap_unit
+            front, back = f[:, c], f[:, c + 1]
+            parts += [((zn - front) / u)[:, None], ((back - zn) / u)[:, None]]
+        if self.cfg.body_features:
+            from .body_features import BODY_FEATURE_DIM
+
+            want = (points.shape[0], points.shape[1], BODY_FEATURE_DIM)
+            if body is None or tuple(body.shape) != want:
+                raise ValueError(f"body: expected body features of shape {want}, "
+                                 f"got {None if body is None else tuple(body.shape)}")
+            parts.append(body.to(f.dtype).transpose(1, 2))
+        elif body is not None:
+            raise ValueError("body: this model reads no body features (config body_features is off)")
+        return torch.cat(parts, 1), front, back
 
     def depth_features(self, z: torch.Tensor) -> torch.Tensor:
         """(B, N) normalised depth → (B, 1 + 2K, N) (:func:`depth_encoding`, K = ``depth_frequencies``)."""
         return depth_encoding(z, self.cfg.depth_frequencies)
 
-    def forward(self, images: torch.Tensor, points: torch.Tensor):
+    def forward(self, images: torch.Tensor, points: torch.Tensor, body: torch.Tensor | None = None):
         """Training forward: per-stack occupancy logits (B, N) and per-stack depth maps
         (B, 2, h, w) (empty without ``depth_maps``)."""
         maps = self.encode(images)
-        return self.query(maps, points, all_stacks=True, logits=True), self.depth_maps(maps)
+        return self.query(maps, points, all_stacks=True, logits=True, body=body), self.depth_maps(maps)
 
 
 def state_for_wider_input(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str, torch.Tensor]:
-    """``state`` (of a model whose encoder saw fewer input channels, e.g. RGB only) made
-    to fit ``model`` (one that also sees normal maps): each input convolution's weight
-    (out, I_old, k, k) gets zero weights for the new channels (out, I_new, k, k), so
-    the wider model starts as exactly the function ``state`` describes, with the
-    normal maps free to enter as training finds them useful. Every other tensor must
-    match in shape."""
+    """``state`` (of a model that saw fewer inputs: an RGB-only encoder, a head without
+    body features) made to fit ``model`` (one that also sees normal maps and/or body
+    features): each input convolution's weight (out, I_old, k, k) gets zero weights
+    for the new channels (out, I_new, k, k), and each head layer's (out, D_old, 1) for
+    the new features at the end of its input (they come last in the head's input, and
+    the skip layers append that input last too), so the wider model starts as exactly
+    the function ``state`` describes, with the new inputs free to enter as training
+    finds them useful. Every other tensor must match in shape."""
     target = model.state_dict()
     if set(state) != set(target):
         raise ValueError(f"state: expected the tensors of the same model, differing in {sorted(set(state) ^ set(target))[:4]}")
@@ -216,7 +234,7 @@ def state_for_wider_input(state: dict[str, torch.Tensor], model: nn.Module) -> d
     for key, t in target.items():
         w = state[key]
         if w.shape != t.shape:
-            if w.ndim != 4 or w.shape[0] != t.shape[0] or w.shape[2:] != t.shape[2:] or w.shape[1] > t.shape[1]:
+            if w.ndim not in (3, 4) or w.shape[0] != t.shape[0] or w.shape[2:] != t.shape[2:] or w.shape[1] > t.shape[1]:
                 raise ValueError(f"state[{key!r}]: shape {tuple(w.shape)} cannot widen to {tuple(t.shape)}")
             w = torch.cat([w, w.new_zeros(w.shape[0], t.shape[1] - w.shape[1], *w.shape[2:])], 1)
         out[key] = w

@@ -9,6 +9,7 @@ from typing import Literal, Optional
 from recon.errors import InputError
 from recon.train.config import TrainerConfig
 
+from .body_data import BodyNoiseConfig
 from .data import AugmentConfig, SamplingConfig
 
 __all__ = ["TrainConfig"]
@@ -21,8 +22,10 @@ class TrainConfig:
     data: Path = field(metadata={"help": "single-image set (recon synth single-image)", "positional": True,
                                  "metavar": "DATA"})
     trainer: TrainerConfig = field(metadata={"group": "run"})
-    config: Literal["small", "paper", "small-normals", "paper-normals"] = field(
-        default="small", metadata={"help": "named model config (-normals: the encoder also sees normal maps)"})
+    config: Literal["small", "paper", "small-normals", "paper-normals", "small-body"] = field(
+        default="small", metadata={"help": "named model config (-normals: the encoder also sees normal maps; "
+                                           "small-body: the head also reads a body's features, the body-guided "
+                                           "method)"})
     model_config: Optional[Path] = field(
         default=None, metadata={"help": "a model config JSON file (as pifu.config.config_to_dict writes it) instead of --config"}
     )
@@ -63,6 +66,7 @@ class TrainConfig:
     )
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    body: BodyNoiseConfig = field(default_factory=BodyNoiseConfig)
 
     def validate(self) -> None:
         self.trainer.validate()
@@ -75,6 +79,7 @@ class TrainConfig:
         if self.val_scans < 0:
             raise InputError(f"val_scans: expected a count >= 0, got {self.val_scans}")
         self.sampling.validate()
+        self.body.validate()
 
     def main(self) -> int:
         from .training import train

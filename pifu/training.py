@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from recon.errors import InputError
 
 from .checkpoint import load_model, save_model
-from .config import PifuConfig, config_from_dict, config_to_dict, named_config, same_but_normals
+from .config import PifuConfig, config_from_dict, config_to_dict, named_config, same_but_inputs
 from .data import SingleImageDataset
 from .model import build_model, state_for_wider_input
 from .train_config import TrainConfig
@@ -76,7 +76,7 @@ def binary_scores(pred_inside: torch.Tensor, inside: torch.Tensor) -> dict[str, 
 def _collate(items: list[dict]) -> dict:
     out = {k: torch.stack([it[k] for it in items]) for k in ("image", "points", "labels", "input_mask")}
     out["metres_per_unit"] = torch.tensor([it["metres_per_unit"] for it in items], dtype=torch.float64)
-    for k in ("depth", "normals"):
+    for k in ("depth", "normals", "body"):
         if k in items[0]:
             out[k] = torch.stack([it[k] for it in items])
     return out
@@ -133,16 +133,28 @@ class _TrainingItems:
 
 
 def validation_items(data: Path, model_cfg: PifuConfig, sampling, scans: list[str], seed: int,
-                     normal_source: str = "predicted") -> list[dict]:
+                     normal_source: str = "predicted", body=None) -> list[dict]:
     """The fixed items a run with ``seed`` validates on: every view of ``scans`` in the set
     ``data``, unaugmented, with sample points drawn from seed + 1 (so another model can be
     scored on exactly a run's validation); with the true normals when a model with
-    normal maps is given them (``normal_source="gt"``)."""
+    normal maps is given them (``normal_source="gt"``); for a model with body features,
+    the scans' bodies perturbed as ``body`` (a :class:`~pifu.body_data.BodyNoiseConfig`) says."""
     depth_size = model_cfg.image_size // model_cfg.encoder.downsample if model_cfg.depth_maps else 0
     ds = SingleImageDataset(data, model_cfg.image_size, model_cfg.margin, sampling, None,
                             scans=scans, seed=seed + 1, depth_map_size=depth_size,
-                            normal_map_size=_normal_map_size(model_cfg, normal_source))
+                            normal_map_size=_normal_map_size(model_cfg, normal_source),
+                            body=_body_noise(model_cfg, body))
     return [ds.item(i, 0) for i in range(len(ds))]
+
+
+def _body_noise(model_cfg: PifuConfig, body):
+    """The body setting a model's items need: ``body`` (default settings when None) for
+    a model with body features, else None."""
+    if not model_cfg.body_features:
+        return None
+    from .body_data import BodyNoiseConfig
+
+    return body if body is not None else BodyNoiseConfig()
 
 
 def _normal_map_size(model_cfg: PifuConfig, normal_source: str) -> int:
@@ -163,7 +175,8 @@ def validate(model, items: list[dict], device, batch_size: int = 4,
     for s in range(0, len(items), batch_size):
         b = _collate(items[s : s + batch_size])
         maps = model.encode(inputs(b, device))
-        preds.append(model.query(maps, b["points"].to(device)).float().cpu() > 0.5)
+        body = b["body"].to(device) if "body" in b else None
+        preds.append(model.query(maps, b["points"].to(device), body=body).float().cpu() > 0.5)
         labs.append(b["labels"] > 0.5)
         depth = model.depth_maps(maps[-1:])
         if depth and "depth" in b:
@@ -239,12 +252,13 @@ class PifuTask:
         return SingleImageDataset(self.cfg.data, m.image_size, m.margin, self.cfg.sampling, self.cfg.augment,
                                   scans=self.train_scans, seed=self.cfg.trainer.seed,
                                   depth_map_size=m.image_size // m.encoder.downsample if m.depth_maps else 0,
-                                  normal_map_size=_normal_map_size(m, self.cfg.normal_source))
+                                  normal_map_size=_normal_map_size(m, self.cfg.normal_source),
+                                  body=_body_noise(m, self.cfg.body))
 
     @functools.cached_property
     def val_items(self) -> list[dict]:
         return validation_items(self.cfg.data, self.model_cfg, self.cfg.sampling, self.val_scans,
-                                self.cfg.trainer.seed, self.cfg.normal_source)
+                                self.cfg.trainer.seed, self.cfg.normal_source, self.cfg.body)
 
     def config_record(self) -> dict:
         rec = {k: v for k, v in asdict(self.cfg).items() if k != "trainer"}
@@ -261,12 +275,12 @@ class PifuTask:
         if config_to_dict(init.cfg) == config_to_dict(self.model_cfg):
             model.load_state_dict(init.state_dict())
             return
-        if same_but_normals(init.cfg, self.model_cfg):
+        if same_but_inputs(init.cfg, self.model_cfg):
             model.load_state_dict(state_for_wider_input(init.state_dict(), model))
             return
         raise InputError(f"init_weights {self.cfg.init_weights}: trained with another model config "
                          f"({init.cfg.name!r}; expected the run's, {self.model_cfg.name!r}, or the same without "
-                         f"normal maps)")
+                         f"normal maps or body features)")
 
     def build_optimizer(self, model) -> torch.optim.Optimizer:
         return torch.optim.Adam(model.parameters(), lr=self.cfg.lr)
@@ -283,7 +297,8 @@ class PifuTask:
 
     def loss(self, model, batch: dict, device) -> tuple[torch.Tensor, dict[str, float]]:
         pts, lab = (batch[k].to(device, non_blocking=True) for k in ("points", "labels"))
-        logits, depth = model(self.inputs(batch, device), pts)
+        body = batch["body"].to(device, non_blocking=True) if "body" in batch else None
+        logits, depth = model(self.inputs(batch, device), pts, body)
         occ = occupancy_loss(logits, lab, self.cfg.loss)
         parts = {"occupancy_loss": float(occ.detach())}
         loss = occ

@@ -24,6 +24,8 @@ VERBS: dict[str, tuple[str, str]] = {
     "extract": ("recon.commands:ExtractCommand", "Extract a mesh from a field (built-in shape or mesh file) and write it."),
     "digitize": ("recon.commands:DigitizeCommand",
                  "Digitize a person from one image (or a folder of images) into a watertight mesh."),
+    "fit-body": ("recon.commands:FitBodyCommand",
+                 "Fit an anny body to a person in one image (its mask and predicted normals) and write it as a mesh."),
     "eval": ("eval.commands:EvalCommand",
              "Evaluate a reconstruction (or a folder of them) against ground truth: Chamfer, P2S, Normal, F-score, IoU."),
     "recipe": ("recon.recipe:RecipeCommand",
@@ -75,6 +77,9 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         "digitize": ("eval.commands:BenchDigitizeCommand",
                      "Benchmark single-image digitization on held-out synthetic views: Chamfer/P2S/Normal and seconds "
                      "(JSON + chart)."),
+        "fit-body": ("eval.commands:BenchFitBodyCommand",
+                     "Benchmark body fitting on held-out views: joint and vertex errors, limb depth order, seconds "
+                     "(JSON)."),
         "normals": ("eval.commands:BenchNormalsCommand",
                     "Benchmark a front/back normal net on held-out views: mean angular error of each map (JSON)."),
         "segment": ("eval.commands:BenchSegmentCommand",

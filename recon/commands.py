@@ -134,6 +134,10 @@ class DigitizeCommand:
         default=None,
         metadata={"help": "write the mask actually used here (a .png; for a folder of images, a folder of "
                           "<image stem>.png, rewritten with its mesh), at the image's size, to check it"})
+    save_body: Optional[Path] = field(
+        default=None,
+        metadata={"help": "with --method body-guided: write the body fitted to the image (a mesh in the output's "
+                          "frame; for a folder of images, a folder of <image stem>.ply)"})
     camera: Optional[Path] = field(
         default=None,
         metadata={"help": "camera JSON (as recon synth writes): the mesh comes out in its world frame; or a folder "
@@ -193,6 +197,8 @@ class DigitizeCommand:
         if not self.image.is_dir():
             if self.save_mask is not None:
                 check_output_path(self.save_mask, force=self.force, suffixes=(".png",))
+            if self.save_body is not None:
+                check_output_path(self.save_body, force=self.force, suffixes=MESH_SUFFIXES)
             return [(self.image, self.mask, self.camera, check_output_path(self.output, force=self.force))]
         files = sorted(p for p in self.image.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
         images = [p for p in files if not is_mask_name(p)]  # PIFu's NAME_mask.png are masks, never people
@@ -206,6 +212,9 @@ class DigitizeCommand:
         if self.save_mask is not None and self.save_mask.suffix:
             raise InputError(f"--save-mask {self.save_mask}: IMAGE {self.image} is a folder, so --save-mask must "
                              "be a folder too (one <image stem>.png per image)")
+        if self.save_body is not None and self.save_body.suffix:
+            raise InputError(f"--save-body {self.save_body}: IMAGE {self.image} is a folder, so --save-body must "
+                             "be a folder too (one <image stem>.ply per image)")
         if self.output.suffix.lower() in MESH_SUFFIXES:
             raise InputError(f"-o {self.output}: IMAGE {self.image} is a folder, so the output must be a folder "
                              f"(one <image stem>.ply per image), not a {self.output.suffix} file")
@@ -242,6 +251,11 @@ class DigitizeCommand:
             jobs.append((img, mask, cam, self.output / f"{img.stem}.ply"))
         return jobs
 
+    def _body_path(self, image: Path, folder: bool) -> Optional[Path]:
+        if self.save_body is None:
+            return None
+        return self.save_body / f"{image.stem}.ply" if folder else self.save_body
+
     def _mask_path(self, image: Path, folder: bool) -> Optional[Path]:
         if self.save_mask is None:
             return None
@@ -256,6 +270,9 @@ class DigitizeCommand:
 
         load_method(self.method, "image")  # an unknown method or device is refused before anything else
         resolve_device(self.device)
+        if self.save_body is not None and self.method != "body-guided":
+            raise InputError(f"--save-body {self.save_body}: only --method body-guided fits a body "
+                             f"(got --method {self.method})")
         if self.keep_all:
             self.post = dataclasses.replace(self.post, keep_largest=False, min_component_faces=None,
                                             min_component_area_fraction=None)
@@ -270,6 +287,8 @@ class DigitizeCommand:
             prepare_output_folder(self.output)
             if self.save_mask is not None:
                 prepare_output_folder(self.save_mask)
+            if self.save_body is not None:
+                prepare_output_folder(self.save_body)
         todo = [job for job in jobs if not (folder and job[3].exists() and not self.force)]  # a re-run resumes
         if len(todo) < len(jobs):
             print(f"kept {len(jobs) - len(todo)} mesh(es) already in {self.output} (--force redoes them)",
@@ -329,6 +348,7 @@ def digitize_item(cmd: DigitizeCommand, image: Path, mask: Optional[Path], camer
             subject_size_m=cmd.subject_size_m, max_image_pixels=cmd.max_image_pixels,
             output_frame=cmd.output_frame, save_mask=cmd._mask_path(image, folder), segmenter=cmd.segmenter,
             segmenter_weights=cmd.segmenter_weights, **cmd.surface.as_kwargs(),
+            **({"save_body": cmd._body_path(image, folder), "force": cmd.force} if cmd.save_body is not None else {}),
         )
         result = field_to_mesh(source, cmd._extract(), cmd.post, colors=cmd.colors)
         write_mesh(result.mesh, out, force=cmd.force)
@@ -337,3 +357,84 @@ def digitize_item(cmd: DigitizeCommand, image: Path, mask: Optional[Path], camer
             raise
         return {"image": str(image), "error": str(exc)}
     return {"image": str(image), "record": {"method": cmd.method, **result.record, "output": str(out)}}
+
+
+@dataclass
+class FitBodyCommand:
+    """Fit an anny body to a person in one image (its mask and predicted normals) and write it as a mesh."""
+
+    image: Path = field(metadata={"help": "RGB/RGBA image of one person", "positional": True})
+    output: Path = field(metadata={"help": "output body mesh (.ply/.obj/.glb), in the frame recon digitize writes "
+                                           "meshes in", "aliases": ("-o",)})
+    params: Optional[Path] = field(
+        default=None, metadata={"help": "also write the fitted parameters (phenotype, pose, placement, scores) as "
+                                        "JSON (recon.bodyfit, format recon-body-fit/1)"})
+    mask: Optional[Path] = field(
+        default=None, metadata={"help": "subject mask (white = person); default: the alpha channel if it is a matte, "
+                                        "else automatic segmentation (--segmenter)"})
+    segmenter: Literal["auto", "learned", "grabcut"] = field(
+        default="auto", metadata={"help": "how an image without a mask or matte is segmented (as recon digitize)"})
+    camera: Optional[Path] = field(
+        default=None, metadata={"help": "camera JSON: the body comes out in its world frame (default: the image's "
+                                        "own orthographic frame, as recon digitize)"})
+    checkpoint: Optional[Path] = field(
+        default=None, metadata={"help": "a body-guided model.safetensors (its crop and normal net; default: the "
+                                        "shipped one)"})
+    subject_size_m: float = field(
+        default=1.7, metadata={"help": "without a camera: the larger side of the subject's mask box in metres"})
+    subject_depth_m: Optional[float] = field(
+        default=None, metadata={"help": "with a camera: camera depth of the subject's centre (default: width/scale)"})
+    output_frame: Literal["upright", "image"] = field(
+        default="upright", metadata={"flag": "--frame", "help": "without a camera: upright (y up, feet at y = 0, "
+                                                                 "facing +Z) or image (x right, y down, z away)"})
+    device: Literal["auto", "cpu", "cuda"] = field(default="auto", metadata={"help": "where the normal net runs"})
+    max_image_pixels: int = field(
+        default=MAX_IMAGE_PIXELS, metadata={"help": "refuse image files whose header claims more pixels (before decoding)"})
+    force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
+
+    def main(self) -> int:
+        import numpy as np
+        import trimesh
+
+        from .camera import load_camera
+        from .image import load_subject
+        from .io import MESH_SUFFIXES, check_output_path, write_json, write_mesh
+        from .methods import load_method
+        from .train import resolve_device
+
+        if not self.image.is_file():
+            raise InputError(f"image {self.image}: no such file")
+        out = check_output_path(self.output, force=self.force, suffixes=MESH_SUFFIXES)
+        params = None if self.params is None else check_output_path(self.params, force=self.force, suffixes=(".json",))
+        camera = load_camera(self.camera) if self.camera is not None else None
+        from pifu.digitize import output_transform, segmenter_of
+
+        rec = load_method("body-guided", "image").load(self.checkpoint, resolve_device(self.device))
+        loaded = load_subject(self.image, self.mask, max_pixels=self.max_image_pixels,
+                              segment=segmenter_of(self.segmenter))
+        prepared = rec.prepare(loaded, camera, subject_depth_m=self.subject_depth_m,
+                               subject_size_m=self.subject_size_m)
+        fit = rec.fit_body(prepared)
+        to_out, frame_name = output_transform(prepared, self.output_frame)
+        cam_pts = prepared.frame.world_to_camera(np.asarray(fit.posed.vertices, np.float64))
+        faces = np.asarray(fit.posed.faces)
+        if np.linalg.det(to_out[:3, :3]) < 0:
+            faces = faces[:, ::-1]
+        write_mesh(trimesh.Trimesh(cam_pts @ to_out[:3, :3].T + to_out[:3, 3], faces, process=False), out,
+                   force=self.force)
+        why = rec.plausibility(fit)
+        for note in loaded.notes:
+            print(f"note: {note}", file=sys.stderr)
+        if why is not None:
+            print(f"warning: {why}: the body may not match the person (recon digitize --method body-guided would "
+                  f"fall back to the unguided model)", file=sys.stderr)
+        if params is not None:
+            # the parameters pose the body in the image camera's world; to_output takes that to the mesh's frame
+            world_to_out = to_out @ np.vstack([np.hstack([prepared.frame.R, prepared.frame.t[:, None]]), [0, 0, 0, 1]])
+            record = {**fit.to_dict(), "image": str(self.image), "mesh": str(out), "mesh_frame": frame_name,
+                      "world_to_mesh_frame": world_to_out.tolist(), "mask_source": loaded.mask_source,
+                      "plausible": why is None, **({"implausible_because": why} if why else {})}
+            write_json(record, params, force=self.force)
+        print(f"wrote {out} ({frame_name}): silhouette IoU {fit.silhouette_iou:.3f}, {fit.seconds:.1f} s"
+              + (f"; parameters in {params}" if params is not None else ""))
+        return 0

@@ -44,6 +44,11 @@ METHODS: dict[str, MethodEntry] = {
                           "PIFuHD: a coarse and a fine pixel-aligned level linked by Ω, with predicted normal maps",
                           "pifu.hd.train_config:HDTrainConfig",
                           "Train PIFuHD's fine level over a trained coarse level (one process; under torchrun: DDP)."),
+    "body-guided": MethodEntry("body-guided", "pifu.guided", "image",
+                               "body-guided PIFu (ICON-style): an anny body fitted to the image gives the field depth",
+                               "pifu.guided.train_config:GuidedTrainConfig",
+                               "Train a body-guided PIFu model on a single-image set and its scans' bodies (one "
+                               "process; under torchrun: DDP)."),
     "neuralbody": MethodEntry("neuralbody", "neuralbody", "video",
                               "Neural Body: structured latent codes on the body, a sparse CNN, volume rendering",
                               "neuralbody.training:TrainConfig",

@@ -49,7 +49,11 @@ class HDReconstructor(Reconstructor):
 
     @torch.no_grad()
     def encode(self, prepared: PreparedImage, inference: InferenceConfig | None = None, *,
-               normal_maps=None) -> PifuField:
+               normal_maps=None, body=None) -> PifuField:
+        if body is not None:
+            from recon.errors import InputError
+
+            raise InputError("body: a PIFuHD model reads no body features (expected none; see --method body-guided)")
         cfg = self.hd_config
         img = prepared.image[None].to(self.device)
         mask = torch.from_numpy(np.ascontiguousarray(prepared.mask))[None].to(self.device)
