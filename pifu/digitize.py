@@ -149,14 +149,14 @@ class PifuField(Field):
     def normalized_occupancy(self, n: torch.Tensor) -> torch.Tensor:
         """Occupancy (N,) at normalised view points (N, 3), carved, before any fill."""
         keep = (n.abs() <= 1).all(1)
-        body = None
+        body = {}  # a PIFuHD model's levels take no body argument
         if self.body is not None:
-            body = torch.from_numpy(self.body.at(n.detach().cpu().numpy()))[None].to(n.device)
+            body["body"] = torch.from_numpy(self.body.at(n.detach().cpu().numpy()))[None].to(n.device)
         if self._margin is None:
-            occ = self.model.query(self.maps, n[None], body=body).float()[0]
+            occ = self.model.query(self.maps, n[None], **body).float()[0]
         else:
             # the last stack's depths, looked up with the features the occupancy comes from
-            occ, front, back = (t.float()[0] for t in self.model.query_with_depth(self.maps, n[None], body))
+            occ, front, back = (t.float()[0] for t in self.model.query_with_depth(self.maps, n[None], **body))
             c = self._carve_depth(n[:, 2], front, back)
             keep &= c > -10 * self._edge
             occ = occ * torch.sigmoid(c / self._edge)

@@ -60,7 +60,7 @@ def test_image_methods_digitize_the_example_through_the_pipeline(name):
 def test_unknown_methods_are_refused_by_name():
     from recon.errors import InputError
 
-    with pytest.raises(InputError, match=r"expected a registered image method \(pifu, pifuhd\), got 'nerf'"):
+    with pytest.raises(InputError, match=r"expected a registered image method \(pifu, pifuhd, body-guided\), got 'nerf'"):
         load_method("nerf", "image")
     with pytest.raises(InputError, match="registered video method"):
         load_method("pifu", "video")

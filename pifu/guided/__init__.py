@@ -32,14 +32,17 @@ SHIPPED_CHECKPOINT = Path(__file__).parent.parent / "weights" / "body_guided_sma
 
 
 def named_config(name: str = "small-body") -> PifuConfig:
-    """A named PIFu config that reads body features (``"small-body"``)."""
-    from recon.errors import InputError
+    """A named PIFu config that reads body features: ``"small-body"``, or any of
+    :func:`pifu.config.named_config`'s names with body features added (``"small"`` gives
+    ``"small-body"``'s shape)."""
+    import dataclasses
 
     from ..config import named_config as _named
 
     cfg = _named(name)
     if not cfg.body_features:
-        raise InputError(f"config: expected a config with body features (small-body), got {name!r}")
+        cfg = dataclasses.replace(cfg, name=f"{name}-body", body_features=True)
+        cfg.validate()
     return cfg
 
 

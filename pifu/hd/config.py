@@ -81,6 +81,8 @@ class PifuHDConfig:
 
     def validate(self) -> None:
         self.coarse.validate()
+        if self.coarse.body_features:
+            raise InputError("coarse.body_features: PIFuHD's coarse level reads no body (expected false)")
         f = self.fine
         if f.image_size % self.coarse.image_size or f.image_size < self.coarse.image_size:
             raise InputError(f"fine.image_size: expected a multiple of the coarse image size "
@@ -157,6 +159,10 @@ def hd_config_from_dict(data: Any, where: str = "config") -> PifuHDConfig:
     found = data.get("format") if isinstance(data, dict) else type(data).__name__
     if found != HD_CONFIG_FORMAT:
         raise InputError(f"{where}: expected format {HD_CONFIG_FORMAT!r}, found {found!r}")
-    cfg = dataclass_from_dict(PifuHDConfig, {k: v for k, v in data.items() if k != "format"}, where)
+    data = {k: v for k, v in data.items() if k != "format"}
+    if isinstance(data.get("coarse"), dict) and "body_features" not in data["coarse"]:
+        # format /1 predates body-guided PIFu: its coarse level reads no body
+        data["coarse"] = {**data["coarse"], "body_features": False}
+    cfg = dataclass_from_dict(PifuHDConfig, data, where)
     cfg.validate()
     return cfg

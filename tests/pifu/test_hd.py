@@ -164,7 +164,7 @@ def test_config_format_5_reads_as_an_rgb_only_model():
     assert not cfg.normal_maps and cfg.in_channels == 3
     assert named_config("small-normals").in_channels == 9
     d["format"] = "recon-pifu-config/4"
-    with pytest.raises(InputError, match="expected format 'recon-pifu-config/6'"):
+    with pytest.raises(InputError, match="expected format 'recon-pifu-config/7'"):
         config_from_dict(d)
 
 

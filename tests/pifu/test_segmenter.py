@@ -82,8 +82,8 @@ def test_a_tiny_run_learns_to_segment_and_its_file_round_trips(tiny_set, tmp_pat
     from recon.train import TrainerConfig
 
     run = tmp_path / "run"
-    cfg = SegmenterTrainConfig(data=tiny_set, trainer=TrainerConfig(output=run, steps=40, batch_size=2, log_every=10,
-                                                                    val_every=20, checkpoint_every=40, progress=False,
+    cfg = SegmenterTrainConfig(data=tiny_set, trainer=TrainerConfig(output=run, steps=80, batch_size=2, log_every=10,
+                                                                    val_every=20, checkpoint_every=80, progress=False,
                                                                     threads=2),
                                image_size=128, base_channels=4, levels=3, lr=3e-3, val_scans=0)
     train(cfg)
@@ -101,7 +101,7 @@ def test_a_tiny_run_learns_to_segment_and_its_file_round_trips(tiny_set, tmp_pat
     assert main(["bench", "segment", "--views", str(tiny_set), "--segmenters", "magic", "--output-dir",
                  str(tmp_path / "b2")]) == 2
     net, info = load_segmenter(run / "model.safetensors")
-    assert info["step"] == 40 and net.cfg.input_side == 128 and not net.training
+    assert info["step"] == 80 and net.cfg.input_side == 128 and not net.training
     copy = save_segmenter(tmp_path / "copy.safetensors", net, {"note": 1})
     again, info2 = load_segmenter(copy)
     assert info2 == {"note": 1}
