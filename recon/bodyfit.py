@@ -37,8 +37,7 @@ Losses (distances in centimetres, the camera's ``scale`` converting pixels)
 
 The subject's yaw is unknown: the fit starts upright, facing the camera, turned by each
 of ``FitConfig.start_yaws_deg`` about the image's up axis, runs ``start_iterations`` from
-each, and goes on from the start with the lowest loss (the normal term weighted by
-``FitConfig.start_normal_weight`` there).
+each, and goes on from the start with the lowest loss (without the normal term there).
 """
 
 from __future__ import annotations
@@ -143,8 +142,6 @@ class FitConfig:
         default=6.0, metadata={"help": "scale (cm) of the robust coverage loss: farther mask pixels pull less"}
     )
     normal_weight: float = field(default=6.0, metadata={"help": "weight of the normal-map loss (1 - cos)"})
-    start_normal_weight: float = field(
-        default=0.0, metadata={"help": "weight of the normal-map loss when the best start yaw is chosen"})
     limit_weight: float = field(
         default=1.0, metadata={"help": "weight of the squared excess beyond JOINT_LIMITS (per 10 deg)"}
     )
@@ -176,7 +173,7 @@ class FitConfig:
             value = getattr(self, name)
             if not (is_number(value) and math.isfinite(value) and value > 0):
                 raise InputError(f"FitConfig.{name}: expected a positive number, got {value!r}")
-        for name in ("outside_weight", "coverage_weight", "normal_weight", "start_normal_weight", "limit_weight",
+        for name in ("outside_weight", "coverage_weight", "normal_weight", "limit_weight",
                      "neutral_weight", "phenotype_weight"):
             value = getattr(self, name)
             if not (is_number(value) and math.isfinite(value) and value >= 0):
@@ -773,11 +770,10 @@ def fit_body(
         run(params, opt, cfg.start_iterations)
         with torch.no_grad():
             parts = problem.losses(params)[0]
-            # the start is chosen with the normal term weighted by start_normal_weight: a
-            # predicted normal map of clothing tends to match a body's flatter back better
-            # than its front, which turns the body around
-            loss = float(parts["total"]) + (cfg.start_normal_weight - cfg.normal_weight) * float(
-                parts.get("normals", 0.0))
+            # the start is chosen without the normal term: a predicted normal map of
+            # clothing tends to match a body's flatter back better than its front, which
+            # turns the body around
+            loss = float(parts["total"]) - cfg.normal_weight * float(parts.get("normals", 0.0))
         if best is None or loss < best[0]:
             best = (loss, yaw, params, opt)
     _, yaw, params, opt = best
