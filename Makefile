@@ -19,6 +19,11 @@ $(STAMP): setup.cfg pyproject.toml
 	  echo "installing the Debian package libusb-1.0-0 (needed by open3d)"; \
 	  apt-get update -qq && apt-get install -y -qq libusb-1.0-0 >/dev/null; \
 	fi
+	@# the report's browser test runs in Debian's chromium (driven by playwright, which downloads no browser)
+	@if ! command -v chromium >/dev/null 2>&1; then \
+	  echo "installing the Debian package chromium (the report's browser test)"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
+	fi
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q $(TORCH)

@@ -21,6 +21,8 @@ Rows per view and a summary overall and per pose bucket go to ``bench_fit_body.j
 
 from __future__ import annotations
 
+import dataclasses
+
 import platform
 import statistics
 from dataclasses import dataclass, field
@@ -53,8 +55,23 @@ class BenchFitBodyConfig:
     image_resolution: int = field(default=512, metadata={"help": "which rendered size to feed (rgb_<R>.png)"})
     scans: int = field(default=20, metadata={"help": "held-out scans to use (first N)"})
     views_per_scan: int = field(default=4, metadata={"help": "views per scan (first N, in yaw order)"})
+    view_step: int = field(default=1, metadata={"help": "take every N-th view of a scan (e.g. 5 of a 20-degree "
+                                                         "turntable: 0, 100, 200, 300 degrees)"})
+    save_fits: Optional[Path] = field(
+        default=None, metadata={"help": "also write each fit's parameters as <scan>/<view>.json here (recon-body-fit/1; "
+                                        "recon train body-guided --fitted-bodies reads them)"})
     normals: Literal["predicted", "none"] = field(
         default="predicted", metadata={"help": "fit to the mask and the normal net's front normals, or to the mask alone"})
+    estimator: Literal["fit", "fit-without-regressor", "regressor"] = field(
+        default="fit", metadata={"help": "fit: optimised from four start yaws and the body regressor's estimate, with "
+                                         "its pose prior (as recon digitize); fit-without-regressor: from the yaws "
+                                         "alone, no prior; regressor: the regressor's estimate placed on the mask, "
+                                         "not optimised"})
+    regressor_checkpoint: Optional[Path] = field(
+        default=None, metadata={"help": "the body regressor's model.safetensors (default: the shipped one)"})
+    prior_weight: Optional[float] = field(
+        default=None, metadata={"help": "the fit's pose-prior weight (recon.bodyfit.FitConfig.prior_weight; default: "
+                                        "its default; 0: no prior)"})
     device: Literal["auto", "cpu", "cuda"] = field(default="cpu", metadata={"help": "where the normal net runs"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
 
@@ -97,9 +114,32 @@ def run_bench_fit_body(cmd: BenchFitBodyConfig) -> int:
 
     if cmd.normals not in ("predicted", "none"):
         raise InputError(f"normals: expected 'predicted' or 'none', got {cmd.normals!r}")
+    if cmd.estimator not in ("fit", "fit-without-regressor", "regressor"):
+        raise InputError(f"estimator: expected 'fit', 'fit-without-regressor' or 'regressor', got {cmd.estimator!r}")
     (json_path,) = check_output_files(cmd.output_dir, ["bench_fit_body.json"], force=cmd.force)
-    items = heldout_images(cmd.views, cmd.image_resolution, cmd.scans, cmd.views_per_scan)
+    items = heldout_images(cmd.views, cmd.image_resolution, cmd.scans, cmd.views_per_scan, cmd.view_step)
+    if cmd.save_fits is not None:
+        if cmd.save_fits.exists() and not cmd.save_fits.is_dir():
+            raise InputError(f"--save-fits {cmd.save_fits}: exists and is not a folder")
+        if not (cmd.save_fits.parent.is_dir() or cmd.save_fits.parent == cmd.output_dir):
+            raise InputError(f"--save-fits {cmd.save_fits}: its parent {cmd.save_fits.parent} does not exist")
+        fit_paths = [cmd.save_fits / it["scan"] / f"{it['view']}.json" for it in items]
+        taken = [p for p in fit_paths if p.exists()]
+        if taken and not cmd.force:
+            raise InputError(f"--save-fits {cmd.save_fits}: {len(taken)} fit(s) exist already, e.g. {taken[0]} "
+                             f"(--force overwrites them)")
     rec = guided.load(cmd.checkpoint, resolve_device(cmd.device))
+    rec.use_regressor = cmd.estimator != "fit-without-regressor"
+    rec.regressor_checkpoint = cmd.regressor_checkpoint
+    from recon.bodyfit import FitConfig
+
+    fit_cfg = FitConfig() if cmd.prior_weight is None else FitConfig(prior_weight=cmd.prior_weight)
+    if cmd.estimator == "regressor":
+        fit_cfg = dataclasses.replace(fit_cfg, start_yaws_deg=(), iterations=0, start_iterations=0,
+                                      global_iterations=0)
+    fit_cfg.validate()
+    rec.fit_config = fit_cfg
+    rec.regressor()  # a missing regressor is refused before the first image
     prepare_output_folder(cmd.output_dir)
     rows = []
     from tqdm import tqdm
@@ -110,10 +150,14 @@ def run_bench_fit_body(cmd: BenchFitBodyConfig) -> int:
         prepared = rec.prepare(loaded, cam, subject_depth_m=photo_depth(it))
         fit = rec.fit_body(prepared, use_normals=cmd.normals == "predicted")
         true = scan_body(Path(it["gt"]).parent)
+        if cmd.save_fits is not None:
+            path = cmd.save_fits / it["scan"] / f"{it['view']}.json"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_json({**fit.to_dict(), "image": str(it["image"]), "camera": str(it["camera"])}, path, force=True)
         rows.append({"scan": it["scan"], "view": it["view"], "pose": it["pose"],
                      **body_errors(fit.posed, true, np.asarray(cam.R, np.float64)),
                      "silhouette_iou": float(fit.silhouette_iou), "max_limit_excess_deg": float(fit.max_limit_excess_deg),
-                     "seconds": float(fit.seconds), "plausible": rec.plausibility(fit) is None})
+                     "seconds": float(fit.seconds), "start": fit.start, "plausible": rec.plausibility(fit) is None})
 
     def stat(rs, key):
         vals = [r[key] for r in rs if r[key] is not None]
@@ -131,7 +175,10 @@ def run_bench_fit_body(cmd: BenchFitBodyConfig) -> int:
                 "depth_order_pairs": scored, "plausible_fraction": float(np.mean([r["plausible"] for r in rs]))}
 
     record = {"benchmark": "recon bench fit-body", "checkpoint": str(cmd.checkpoint or guided.SHIPPED_CHECKPOINT),
-              "normals": cmd.normals, "image_resolution": cmd.image_resolution,
+              "normals": cmd.normals, "image_resolution": cmd.image_resolution, "estimator": cmd.estimator,
+              "prior_weight": fit_cfg.prior_weight,
+              "regressor_checkpoint": None if cmd.estimator == "fit-without-regressor" else
+              str(cmd.regressor_checkpoint or "shipped"),
               "min_fit_iou": rec.min_fit_iou, "max_limit_excess_deg": rec.max_limit_excess_deg,
               "machine": {"cpu": platform.processor() or platform.machine(), "device": cmd.device},
               "summary": {**summary_of(rows),

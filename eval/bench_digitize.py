@@ -118,9 +118,10 @@ def bench_mask(item: dict, source: str, offset_px: int, segmenter_weights: Optio
     return m, (float((m & gt).sum()) / union if union else 0.0)
 
 
-def heldout_images(root: Path, resolution: int, scans: int, views_per_scan: int) -> list[dict]:
+def heldout_images(root: Path, resolution: int, scans: int, views_per_scan: int, view_step: int = 1) -> list[dict]:
     """``[{scan, view, pose, image, mask, camera, gt}]`` of the first ``scans`` scans of a
-    single-image set, the first ``views_per_scan`` views of each (yaw order)."""
+    single-image set, the first ``views_per_scan`` of every ``view_step``-th view of each
+    (yaw order)."""
     from recon.single_image_set import list_views, pose_name, scan_names
 
     root = Path(root)
@@ -132,7 +133,7 @@ def heldout_images(root: Path, resolution: int, scans: int, views_per_scan: int)
     names = scan_names(root)[:scans]
     if len(names) < scans:
         raise InputError(f"views {root}: expected {scans} scans with views, found {len(names)}")
-    views = list_views(root, resolution, names, exact=True, views_per_scan=views_per_scan)
+    views = list_views(root, resolution, names, exact=True, views_per_scan=views_per_scan, view_step=view_step)
     poses = {n: pose_name(root / n) for n in names}
     return [{"scan": v.scan, "view": v.view, "gt": v.gt, "pose": poses[v.scan], "image": v.image, "mask": v.mask,
              "camera": v.camera} for v in views]
@@ -234,6 +235,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
     record = {
         "benchmark": "recon bench digitize",
         "metrics_definition": DEFINITION_VERSION,
+        "views": str(cmd.views),
         "method": cmd.method,
         "checkpoint": str(cmd.checkpoint or method.SHIPPED_CHECKPOINT),
         "checkpoint_info": rec.info,
@@ -319,7 +321,8 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
             write_mesh(mesh, Path(cmd.output_dir) / "meshes" / f"{it['scan']}_{it['view']}.ply", force=cmd.force)
         inference = record["inference"]
         rows.append({
-            "scan": it["scan"], "view": it["view"], "pose": it["pose"], "mode": "dense" if dense else "adaptive",
+            "scan": it["scan"], "view": it["view"], "pose": it["pose"], "gt": str(it["gt"]),
+            "mode": "dense" if dense else "adaptive",
             "seconds": record["seconds"]["total"], "seconds_by_stage": record["seconds"],
             "evaluations": record["extraction"]["evaluations"],
             # the process's peak resident memory while extracting (model and image features included)

@@ -23,6 +23,7 @@ from .bench_video_curve import BenchVideoCurveConfig
 from .calibrate import CalibrateConfig
 from .datasets import SingleImageSetConfig
 from .metrics import EvalConfig
+from .report import ReportConfig
 from .synth import ScanSetConfig
 from .video import VideoConfig
 
@@ -282,6 +283,16 @@ class BenchTableCommand(BenchTableConfig):
         from .bench_table import run_bench_table
 
         return run_bench_table(self)
+
+
+@dataclass
+class ReportCommand(ReportConfig):
+    """One self-contained HTML page of a benchmark or run folder: tables, charts and a 3D mesh viewer."""
+
+    def main(self) -> int:
+        from .report import run_report
+
+        return run_report(self)
 
 
 @dataclass

@@ -15,6 +15,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -22,7 +23,7 @@ from recon.errors import InputError
 
 from .body_features import main_component_indices
 
-__all__ = ["BodyNoiseConfig", "scan_body", "scan_bodies"]
+__all__ = ["BodyNoiseConfig", "scan_body", "scan_bodies", "fitted_body_path", "fitted_body"]
 
 
 @dataclass
@@ -40,6 +41,12 @@ class BodyNoiseConfig:
     body_exact_fraction: float = field(
         default=0.2, metadata={"help": "share of items given the exact body, unshifted (the upper bound's input)"})
     body_seed: int = field(default=0, metadata={"help": "seed of the perturbed bodies"})
+    fitted_bodies: Optional[Path] = field(
+        default=None, metadata={"help": "a folder of bodies fitted to the training views themselves, <scan>/<view>.json "
+                                        "(recon bench fit-body --save-fits): a view that has one is given it, as it "
+                                        "is, with --fitted-fraction (fine-tuning on the estimator's own errors)"})
+    fitted_fraction: float = field(
+        default=0.5, metadata={"help": "share of the items of views with a fitted body that get it"})
 
     def validate(self) -> None:
         if self.body_variants < 0:
@@ -49,6 +56,11 @@ class BodyNoiseConfig:
                 raise InputError(f"{name}: expected a std. dev. >= 0, got {getattr(self, name)}")
         if not 0 <= self.body_exact_fraction <= 1:
             raise InputError(f"body_exact_fraction: expected a share in [0, 1], got {self.body_exact_fraction}")
+        if not 0 <= self.fitted_fraction <= 1:
+            raise InputError(f"fitted_fraction: expected a share in [0, 1], got {self.fitted_fraction}")
+        if self.fitted_bodies is not None and not Path(self.fitted_bodies).is_dir():
+            raise InputError(f"fitted_bodies {self.fitted_bodies}: no such folder (expected <scan>/<view>.json body "
+                             f"fits, as recon bench fit-body --save-fits writes them)")
 
     def cache_key(self) -> str:
         d = {"variants": self.body_variants, "deg": self.body_pose_noise_deg, "seed": self.body_seed, "v": 1}
@@ -117,3 +129,21 @@ def scan_bodies(scan_dir: Path, cfg: BodyNoiseConfig) -> dict[str, np.ndarray]:
     _write_cache(path, out)
     return out
 
+
+def fitted_body_path(cfg: BodyNoiseConfig, scan: str, view: str) -> Path | None:
+    """The fit of one training view in ``cfg.fitted_bodies``, or None."""
+    if cfg.fitted_bodies is None:
+        return None
+    path = Path(cfg.fitted_bodies) / scan / f"{view}.json"
+    return path if path.is_file() else None
+
+
+def fitted_body(path: Path) -> dict[str, np.ndarray]:
+    """``vertices`` (1, V, 3) float32 and ``faces`` of a body fit file
+    (:func:`recon.bodyfit.load_params`), its largest component only, as
+    :func:`scan_bodies` gives them."""
+    from recon.bodyfit import load_params
+
+    posed = load_params(path).posed
+    used, faces = main_component_indices(posed.faces, len(posed.vertices))
+    return {"vertices": posed.vertices[used][None].astype(np.float32), "faces": faces}

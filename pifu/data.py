@@ -311,8 +311,8 @@ class SingleImageDataset:
     normals (:func:`front_back_maps`) and ``mask`` (S, S) bool, the true silhouette;
     with ``body`` (a :class:`~pifu.body_data.BodyNoiseConfig`), ``body`` (N, 6) float32,
     the features (:mod:`pifu.body_features`) of the scan's body, perturbed as the
-    setting says, at the points. With ``sampling=None`` an item has no points (an
-    image-to-image task)."""
+    setting says, or of the body fitted to the view (``fitted_bodies``), at the points.
+    With ``sampling=None`` an item has no points (an image-to-image task)."""
 
     def __init__(self, root: Path, image_size: int, margin: float, sampling: SamplingConfig | None,
                  augment: AugmentConfig | None = None, *, scans: list[str] | None = None, seed: int = 0,
@@ -363,6 +363,18 @@ class SingleImageDataset:
 
             self._bodies[scan_dir] = scan_bodies(scan_dir, self.body)
         return self._bodies[scan_dir]
+
+    def fitted(self, i: int) -> dict | None:
+        """The body fitted to view ``i`` (:func:`pifu.body_data.fitted_body`), or None."""
+        from .body_data import fitted_body, fitted_body_path
+
+        view = self.views[i]
+        path = fitted_body_path(self.body, view.scan, view.view)
+        if path is None:
+            return None
+        if path not in self._bodies:
+            self._bodies[path] = fitted_body(path)
+        return self._bodies[path]
 
     def query(self, scan_dir: Path) -> MeshQuery:
         """The scan's mesh queries (for :func:`depth_maps`), built once."""
@@ -433,6 +445,9 @@ class SingleImageDataset:
 
                 bodies = self.bodies(scan_dir)
                 k, shift = self.body.pick(len(bodies["vertices"]), frame.R, rng)
+                fitted = self.fitted(i)
+                if fitted is not None and rng.random() < self.body.fitted_fraction:
+                    bodies, k, shift = fitted, 0, np.zeros(3)
                 feats = BodyFeatures(bodies["vertices"][k] + shift, bodies["faces"], frame, name=f"{scan_dir.name} body")
                 item["body"] = torch.from_numpy(feats.at(points))
         if self.depth_map_size:

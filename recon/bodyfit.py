@@ -37,7 +37,10 @@ Losses (distances in centimetres, the camera's ``scale`` converting pixels)
 
 The subject's yaw is unknown: the fit starts upright, facing the camera, turned by each
 of ``FitConfig.start_yaws_deg`` about the image's up axis, runs ``start_iterations`` from
-each, and goes on from the start with the lowest loss (without the normal term there).
+each, and from any start poses the caller gives (a regressor's estimate,
+:mod:`pifu.body_regressor`), and goes on from the start with the lowest loss (without
+the normal term there). A :class:`PosePrior` (a Gaussian over the angles of example
+poses) can replace the neutral pull's guesswork about which poses are likely.
 """
 
 from __future__ import annotations
@@ -86,6 +89,7 @@ __all__ = [
     "fit_body",
     "facing_yaw_deg",
     "load_params",
+    "PosePrior",
 ]
 
 #: The format string of :meth:`BodyFit.to_dict`.
@@ -120,7 +124,8 @@ def limit_bones() -> list[str]:
 class FitConfig:
     """How :func:`fit_body` optimises."""
 
-    iterations: int = field(default=90, metadata={"help": "Adam steps after the best start is chosen"})
+    iterations: int = field(default=90, metadata={"help": "Adam steps after the best start is chosen (all three "
+                                                            "counts 0: the best start, placed, as it is)"})
     start_iterations: int = field(default=20, metadata={"help": "Adam steps from each start yaw"})
     global_iterations: int = field(
         default=10, metadata={"help": "Adam steps of root, translation and phenotype alone before each start's"}
@@ -151,6 +156,10 @@ class FitConfig:
     phenotype_weight: float = field(
         default=0.1, metadata={"help": "weight of the pull of the phenotype toward its initial value (squared)"}
     )
+    prior_weight: float = field(
+        default=1.0, metadata={"help": "weight of the pose prior (with one: its squared Mahalanobis distance per "
+                                       "angle, PosePrior)"}
+    )
     fit_phenotype: bool = field(
         default=True, metadata={"help": "optimise height, weight, gender, muscle and proportions"}
     )
@@ -163,18 +172,15 @@ class FitConfig:
             low = 1 if name in ("mask_samples", "vertex_stride") else 0
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise InputError(f"FitConfig.{name}: expected an integer >= {low}, got {value!r}")
-        if self.iterations + self.start_iterations + self.global_iterations < 1:
-            raise InputError("FitConfig: iterations + start_iterations + global_iterations must be at least 1, got 0")
         yaws = self.start_yaws_deg
-        if (not isinstance(yaws, (tuple, list)) or not yaws
-                or not all(is_number(y) and math.isfinite(y) for y in yaws)):
-            raise InputError(f"FitConfig.start_yaws_deg: expected one or more finite degrees, got {yaws!r}")
+        if not isinstance(yaws, (tuple, list)) or not all(is_number(y) and math.isfinite(y) for y in yaws):
+            raise InputError(f"FitConfig.start_yaws_deg: expected finite degrees, got {yaws!r}")
         for name in ("learning_rate", "coverage_scale_cm"):
             value = getattr(self, name)
             if not (is_number(value) and math.isfinite(value) and value > 0):
                 raise InputError(f"FitConfig.{name}: expected a positive number, got {value!r}")
         for name in ("outside_weight", "coverage_weight", "normal_weight", "limit_weight",
-                     "neutral_weight", "phenotype_weight"):
+                     "neutral_weight", "phenotype_weight", "prior_weight"):
             value = getattr(self, name)
             if not (is_number(value) and math.isfinite(value) and value >= 0):
                 raise InputError(f"FitConfig.{name}: expected a weight >= 0, got {value!r}")
@@ -370,7 +376,8 @@ class BodyFit:
     translation=translation)``, in the camera's world frame. ``silhouette_iou``: IoU of
     ``posed``'s silhouette with the mask; ``max_limit_excess_deg``: the largest angle
     beyond ``JOINT_LIMITS``; ``seconds``: the fit's wall time; ``losses``: the final loss
-    terms (name -> value; ``total`` included); ``start_yaw_deg``: the start kept.
+    terms (name -> value; ``total`` included); ``start_yaw_deg``: the start kept (NaN
+    for a start pose given to the fit), ``start``: its name (``"yaw 90"``, ``"given 0"``).
     """
 
     phenotype: Phenotype
@@ -382,6 +389,7 @@ class BodyFit:
     seconds: float
     losses: dict[str, float]
     start_yaw_deg: float = 0.0
+    start: str = ""
 
     def angles(self) -> np.ndarray:
         """(B_limit, 3) anatomical angles (degrees) of :func:`limit_bones`."""
@@ -398,7 +406,9 @@ class BodyFit:
             "max_limit_excess_deg": float(self.max_limit_excess_deg),
             "seconds": float(self.seconds),
             "losses": {k: float(v) for k, v in self.losses.items()},
-            "start_yaw_deg": float(self.start_yaw_deg),
+            # a given start has no yaw: null, as JSON has no NaN
+            "start_yaw_deg": float(self.start_yaw_deg) if math.isfinite(self.start_yaw_deg) else None,
+            "start": self.start,
         }
 
     @classmethod
@@ -427,7 +437,8 @@ class BodyFit:
             max_limit_excess_deg=float(data.get("max_limit_excess_deg", float("nan"))),
             seconds=float(data.get("seconds", 0.0)),
             losses={str(k): float(v) for k, v in dict(data.get("losses", {})).items()},
-            start_yaw_deg=float(data.get("start_yaw_deg", 0.0)),
+            start_yaw_deg=float("nan") if data.get("start_yaw_deg", 0.0) is None else float(data.get("start_yaw_deg", 0.0)),
+            start=str(data.get("start", "")),
         )
 
     def save_params(self, path: str | Path, *, force: bool = False) -> Path:
@@ -453,6 +464,61 @@ def load_params(path: str | Path, body: AnnyBody | None = None) -> BodyFit:
         return BodyFit.from_dict(data, body)
     except InputError as exc:
         raise InputError(f"body fit file {path}: {exc}") from exc
+
+
+@dataclass(eq=False)
+class PosePrior:
+    """A Gaussian over the anatomical angles of :func:`limit_bones`, from example poses
+    (a training set's): ``mean`` (B_limit, 3) degrees and ``precision`` (3 B_limit,
+    3 B_limit) per squared degree. :func:`fit_body` adds ``d^T P d / (3 B_limit)`` for
+    the angles' offset ``d`` from the mean (weight ``FitConfig.prior_weight``): about 1
+    for a pose like the examples, more for one unlike them."""
+
+    mean: np.ndarray
+    precision: np.ndarray
+    count: int = 0
+
+    def __post_init__(self) -> None:
+        n = len(_limit_bones())
+        self.mean = np.asarray(self.mean, np.float64)
+        self.precision = np.asarray(self.precision, np.float64)
+        if self.mean.shape != (n, 3) or self.precision.shape != (3 * n, 3 * n):
+            raise InputError(f"pose prior: expected mean ({n}, 3) and precision ({3 * n}, {3 * n}), got "
+                             f"{self.mean.shape} and {self.precision.shape}")
+        if not (np.isfinite(self.mean).all() and np.isfinite(self.precision).all()):
+            raise InputError("pose prior: expected finite mean and precision")
+
+    @classmethod
+    def from_poses(cls, poses: Sequence[Pose], floor_deg: float = 10.0) -> "PosePrior":
+        """The prior of ``poses``: their mean angles and the inverse of their covariance
+        plus ``floor_deg`` squared on the diagonal (few examples leave directions they never
+        vary in; the floor keeps those from being forbidden)."""
+        if len(poses) < 2:
+            raise InputError(f"pose prior: expected at least 2 example poses, got {len(poses)}")
+        if not floor_deg > 0:
+            raise InputError(f"pose prior: floor_deg: expected > 0, got {floor_deg!r}")
+        a = np.array([[joint_angles(p, b) for b in _limit_bones()] for p in poses]).reshape(len(poses), -1)
+        cov = np.cov(a, rowvar=False) + floor_deg**2 * np.eye(a.shape[1])
+        return cls(a.mean(0).reshape(-1, 3), np.linalg.inv(cov), len(poses))
+
+    def energy(self, angles_deg: np.ndarray) -> float:
+        """The prior's term (without weight) for angles (B_limit, 3) in degrees."""
+        d = (np.asarray(angles_deg, np.float64) - self.mean).reshape(-1)
+        return float(d @ self.precision @ d) / d.size
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"bones": list(_limit_bones()), "mean_deg": self.mean.tolist(),
+                "precision_per_deg2": self.precision.tolist(), "count": int(self.count)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "PosePrior":
+        if not isinstance(data, Mapping) or list(data.get("bones", [])) != list(_limit_bones()):
+            raise InputError(f"pose prior: expected a mapping over the bones {list(_limit_bones())}")
+        try:
+            return cls(np.asarray(data["mean_deg"], np.float64), np.asarray(data["precision_per_deg2"], np.float64),
+                       int(data.get("count", 0)))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"pose prior: expected mean_deg and precision_per_deg2 numbers ({exc})") from None
 
 
 # --------------------------------------------------------------------------------------
@@ -513,7 +579,8 @@ def _check_inputs(mask, camera, normals, depth_center, cfg, init_pose, phenotype
 class _Problem:
     """The image-side data of one fit, as torch tensors, and the loss of a parameter set."""
 
-    def __init__(self, model, mask, camera, normals, depth_center, cfg, phen_init, body_vertices, faces):
+    def __init__(self, model, mask, camera, normals, depth_center, cfg, phen_init, body_vertices, faces,
+                 prior=None):
         torch = _torch()
         from scipy.ndimage import distance_transform_edt
 
@@ -546,6 +613,9 @@ class _Problem:
         lo, hi = _limit_arrays()
         self.lo, self.hi = torch.as_tensor(lo, dtype=dt), torch.as_tensor(hi, dtype=dt)
         self.cell_px = max(1.0, 0.02 * self.scale)  # z-buffer cells of ~2 cm
+        self.prior = None
+        if prior is not None:
+            self.prior = (torch.as_tensor(prior.mean.reshape(-1), dtype=dt), torch.as_tensor(prior.precision, dtype=dt))
 
     def _sample(self, image, uv):
         """Bilinear lookup of ``image`` (1, C, H, W) at pixel coordinates ``uv`` (N, 2)."""
@@ -602,12 +672,16 @@ class _Problem:
         excess = torch.relu(self.lo - angles) + torch.relu(angles - self.hi)
         out["limits"] = ((excess / 10.0) ** 2).sum()
         out["neutral"] = ((angles / 90.0) ** 2).sum()
+        if self.prior is not None:
+            d = angles.reshape(-1) - self.prior[0]
+            out["prior"] = d @ self.prior[1] @ d / d.numel()
         if "logits" in params:
             p = torch.stack([phen[n] for n in FIT_PHENOTYPE_NAMES])
             p0 = torch.as_tensor([self.phen_init[n] for n in FIT_PHENOTYPE_NAMES], dtype=self.dt)
             out["phenotype"] = ((p - p0) ** 2).sum()
         weights = {"outside": cfg.outside_weight, "coverage": cfg.coverage_weight, "normals": cfg.normal_weight,
-                   "limits": cfg.limit_weight, "neutral": cfg.neutral_weight, "phenotype": cfg.phenotype_weight}
+                   "limits": cfg.limit_weight, "neutral": cfg.neutral_weight, "phenotype": cfg.phenotype_weight,
+                   "prior": cfg.prior_weight}
         out["total"] = sum(weights[k] * v for k, v in out.items())
         return out, (V, J, t, phen)
 
@@ -671,6 +745,8 @@ def fit_body(
     cfg: FitConfig = FitConfig(),
     init_pose: Pose | None = None,
     phenotype: Phenotype | None = None,
+    starts: Sequence[Pose] = (),
+    prior: PosePrior | None = None,
 ) -> BodyFit:
     """Fit anny to one image's silhouette ``mask`` (H, W) bool and, optionally, its front
     ``normals`` (H, W, 3) (unit normals in the camera frame, n_z < 0 facing the camera,
@@ -679,13 +755,25 @@ def fit_body(
     ``depth_center``: the camera depth (m) of the body's depth centre (default
     ``camera.width / camera.scale``, the turntable convention). ``init_pose``: starting
     angles (only root and the bones of ``JOINT_LIMITS``; a ``root`` in it replaces the
-    start yaws). ``phenotype``: the starting (and, without ``cfg.fit_phenotype``, fixed)
+    start yaws). ``starts``: further start poses tried beside the start yaws (each with
+    its ``root``, world axes, and only the bones of ``JOINT_LIMITS``; e.g. a regressor's
+    estimate). ``phenotype``: the starting (and, without ``cfg.fit_phenotype``, fixed)
     phenotype; default: anny's default adult with its height set from the mask's
-    vertical extent. See the module docstring for the losses. A low
+    vertical extent. ``prior``: a :class:`PosePrior` of the angles (weight
+    ``cfg.prior_weight``). See the module docstring for the losses. A low
     :attr:`BodyFit.silhouette_iou` flags an input the body cannot explain.
     """
     t0 = time.perf_counter()
     mask, normals, depth_center = _check_inputs(mask, camera, normals, depth_center, cfg, init_pose, phenotype)
+    if prior is not None and not isinstance(prior, PosePrior):
+        raise InputError(f"prior: expected a recon.bodyfit.PosePrior, got {type(prior).__name__}")
+    starts = list(starts)
+    for i, start in enumerate(starts):
+        if not isinstance(start, Pose) or "root" not in start.rotations:
+            raise InputError(f"starts[{i}]: expected a recon.body.Pose with a root rotation")
+        extra = sorted(set(start.rotations) - set(_limit_bones()) - {"root"})
+        if extra:
+            raise InputError(f"starts[{i}]: the fit poses only root and the bones of JOINT_LIMITS; it cannot keep {extra}")
     torch = _torch()
     body = AnnyBody()
     model = body.model
@@ -702,23 +790,30 @@ def fit_body(
         target = (rows.max() - rows.min() + 1) / camera.scale
         phen0["height"] = _initial_height(model, phen0, target)
     angles0 = np.zeros((len(_limit_bones()), 3))
-    starts: list[tuple[float, np.ndarray]]
+    # (name, yaw or NaN, root matrix, angles (B_limit, 3) degrees) of each start
+    candidates: list[tuple[str, float, np.ndarray, np.ndarray]]
     if init_pose is not None:
         angles0 = np.array([joint_angles(init_pose, b) for b in _limit_bones()])
     if init_pose is not None and "root" in init_pose.rotations:
-        starts = [(float("nan"), init_pose.matrix("root"))]
+        candidates = [("given", float("nan"), init_pose.matrix("root"), angles0)]
     else:
-        starts = []
+        candidates = []
         for yaw in cfg.start_yaws_deg:
             a = math.radians(yaw)
             ry = np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
-            starts.append((float(yaw), root_base @ ry))
+            candidates.append((f"yaw {yaw:g}", float(yaw), root_base @ ry, angles0))
+    for i, start in enumerate(starts):
+        candidates.append((f"given {i}", float("nan"), start.matrix("root"),
+                           np.array([joint_angles(start, b) for b in _limit_bones()])))
+    if not candidates:
+        raise InputError("fit_body: no start (FitConfig.start_yaws_deg is empty and no starts or init_pose root "
+                         "were given)")
 
     problem = _Problem(model, mask, camera, normals, depth_center, cfg,
-                       {k: float(v) for k, v in phen0.items()}, body_vertices, faces)
+                       {k: float(v) for k, v in phen0.items()}, body_vertices, faces, prior)
     mask_center_px = np.array([(cols.min() + cols.max() + 1) / 2, (rows.min() + rows.max() + 1) / 2])
 
-    def make_params(root_init: np.ndarray) -> dict[str, Any]:
+    def make_params(root_init: np.ndarray, angles0: np.ndarray) -> dict[str, Any]:
         dt = torch.float64
         with torch.no_grad():
             V, _ = _pose_matrix(model, torch.as_tensor(angles0, dtype=dt), torch.as_tensor(root_init, dtype=dt),
@@ -760,8 +855,8 @@ def fit_body(
         return opt
 
     best = None
-    for yaw, root_init in starts:
-        params = make_params(root_init)
+    for name, yaw, root_init, start_angles in candidates:
+        params = make_params(root_init, start_angles)
         opt = make_optimizer(params)
         # the placement and the shape first: limbs bend to fit a body that is in place
         params["angles"].requires_grad_(False)
@@ -775,8 +870,8 @@ def fit_body(
             # turns the body around
             loss = float(parts["total"]) - cfg.normal_weight * float(parts.get("normals", 0.0))
         if best is None or loss < best[0]:
-            best = (loss, yaw, params, opt)
-    _, yaw, params, opt = best
+            best = (loss, name, yaw, params, opt)
+    _, name, yaw, params, opt = best
     run(params, opt, cfg.iterations, decay=True)
 
     with torch.no_grad():
@@ -799,4 +894,5 @@ def fit_body(
         seconds=time.perf_counter() - t0,
         losses={k: float(v) for k, v in final.items()},
         start_yaw_deg=yaw,
+        start=name,
     )

@@ -30,6 +30,8 @@ VERBS: dict[str, tuple[str, str]] = {
              "Evaluate a reconstruction (or a folder of them) against ground truth: Chamfer, P2S, Normal, F-score, IoU."),
     "recipe": ("recon.recipe:RecipeCommand",
                "Run a recipe: every command that rebuilds a shipped model, resumable (recon.recipe)."),
+    "report": ("eval.commands:ReportCommand",
+               "One self-contained HTML page of a benchmark or run folder: tables, charts and a 3D mesh viewer."),
     "calibrate": ("eval.commands:CalibrateCommand",
                   "Choose a model's inference settings (level, carving, fill) on validation views; writes a calibrated "
                   "model."),
@@ -51,6 +53,9 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
                     "Train a front/back normal net (PIFuHD's) on a single-image set."),
         "segmenter": ("pifu.segmenter_training:SegmenterTrainConfig",
                       "Train the person segmenter on a photo-like single-image set."),
+        "body-regressor": ("pifu.body_regressor_training:BodyRegressorTrainConfig",
+                           "Train the body regressor (anny pose and phenotype from one image: the body fit's start) "
+                           "on a single-image set."),
     }),
     "video": ("Reconstruct a person from a multi-view video (Neural Body).", {
         "train": (METHODS["neuralbody"].train_command, METHODS["neuralbody"].train_summary),

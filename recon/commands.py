@@ -138,6 +138,11 @@ class DigitizeCommand:
         default=None,
         metadata={"help": "with --method body-guided: write the body fitted to the image (a mesh in the output's "
                           "frame; for a folder of images, a folder of <image stem>.ply)"})
+    body: Optional[Path] = field(
+        default=None,
+        metadata={"help": "with --method body-guided: use this body instead of fitting one (a mesh in the output's "
+                          "frame, as recon fit-body and --save-body write it; for a folder of images, a folder of "
+                          "<image stem>.ply)"})
     camera: Optional[Path] = field(
         default=None,
         metadata={"help": "camera JSON (as recon synth writes): the mesh comes out in its world frame; or a folder "
@@ -199,6 +204,8 @@ class DigitizeCommand:
                 check_output_path(self.save_mask, force=self.force, suffixes=(".png",))
             if self.save_body is not None:
                 check_output_path(self.save_body, force=self.force, suffixes=MESH_SUFFIXES)
+            if self.body is not None and not self.body.is_file():
+                raise InputError(f"--body {self.body}: no such file (expected a body mesh as recon fit-body writes)")
             return [(self.image, self.mask, self.camera, check_output_path(self.output, force=self.force))]
         files = sorted(p for p in self.image.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
         images = [p for p in files if not is_mask_name(p)]  # PIFu's NAME_mask.png are masks, never people
@@ -228,7 +235,7 @@ class DigitizeCommand:
                 raise InputError(f"image folder {self.image}: {stems[img.stem].name} and {img.name} would both be "
                                  f"written to {img.stem}.ply (expected one image per name)")
             stems[img.stem] = img
-        for name, path in (("mask", self.mask), ("camera", self.camera)):
+        for name, path in (("mask", self.mask), ("camera", self.camera), ("body", self.body)):
             if path is not None and not path.is_dir():
                 raise InputError(f"--{name} {path}: expected a folder when IMAGE is a folder")
         jobs = []
@@ -248,8 +255,15 @@ class DigitizeCommand:
                 if not cam.is_file():
                     raise InputError(f"camera folder {self.camera}: no {cam.name} for {img.name}")
                 load_camera(cam)
+            if self.body is not None and not (self.body / f"{img.stem}.ply").is_file():
+                raise InputError(f"body folder {self.body}: no {img.stem}.ply for {img.name}")
             jobs.append((img, mask, cam, self.output / f"{img.stem}.ply"))
         return jobs
+
+    def _given_body(self, image: Path, folder: bool) -> Optional[Path]:
+        if self.body is None:
+            return None
+        return self.body / f"{image.stem}.ply" if folder else self.body
 
     def _body_path(self, image: Path, folder: bool) -> Optional[Path]:
         if self.save_body is None:
@@ -273,6 +287,8 @@ class DigitizeCommand:
         if self.save_body is not None and self.method != "body-guided":
             raise InputError(f"--save-body {self.save_body}: only --method body-guided fits a body "
                              f"(got --method {self.method})")
+        if self.body is not None and self.method != "body-guided":
+            raise InputError(f"--body {self.body}: only --method body-guided reads a body (got --method {self.method})")
         if self.keep_all:
             self.post = dataclasses.replace(self.post, keep_largest=False, min_component_faces=None,
                                             min_component_area_fraction=None)
@@ -349,6 +365,7 @@ def digitize_item(cmd: DigitizeCommand, image: Path, mask: Optional[Path], camer
             output_frame=cmd.output_frame, save_mask=cmd._mask_path(image, folder), segmenter=cmd.segmenter,
             segmenter_weights=cmd.segmenter_weights, **cmd.surface.as_kwargs(),
             **({"save_body": cmd._body_path(image, folder), "force": cmd.force} if cmd.save_body is not None else {}),
+            **({"body": cmd._given_body(image, folder)} if cmd.body is not None else {}),
         )
         result = field_to_mesh(source, cmd._extract(), cmd.post, colors=cmd.colors)
         write_mesh(result.mesh, out, force=cmd.force)

@@ -142,6 +142,41 @@ def test_the_dataset_gives_each_point_its_scan_body_s_features(stride_set):
     assert (body[labels, 0] <= 0.05).mean() > 0.95 and (body[~labels, 0] >= -0.05).mean() > 0.95
 
 
+def test_a_view_with_a_fitted_body_is_given_that_body(stride_set, tmp_path):
+    import json
+
+    from pifu.body_data import BodyNoiseConfig
+    from pifu.body_features import main_component_indices
+    from pifu.data import SamplingConfig, SingleImageDataset
+    from recon.body import AnnyBody
+    from recon.bodyfit import FIT_FORMAT
+
+    ds0 = SingleImageDataset(stride_set, 64, 1.1, SamplingConfig(points_per_view=256, cache_points=5000), None,
+                             scans=["stride_0"], body=BodyNoiseConfig(body_variants=0, body_exact_fraction=1.0))
+    view = ds0.views[0]
+    meta = json.loads((view.scan_dir / "meta.json").read_text())
+    # a "fit" of the right pose, 40 cm to the side of the person
+    fit = {"format": FIT_FORMAT, "phenotype": meta["phenotype"], "pose": meta["pose"]["rotations"],
+           "translation": [0.4, 0.9, 0.0]}
+    (tmp_path / view.scan).mkdir()
+    (tmp_path / view.scan / f"{view.view}.json").write_text(json.dumps(fit))
+    cfg = BodyNoiseConfig(body_variants=0, body_exact_fraction=1.0, fitted_bodies=tmp_path, fitted_fraction=1.0)
+    ds = SingleImageDataset(stride_set, 64, 1.1, SamplingConfig(points_per_view=256, cache_points=5000), None,
+                            scans=["stride_0"], body=cfg)
+    it, it0 = ds.item(0), ds0.item(0)
+    np.testing.assert_array_equal(it["points"].numpy(), it0["points"].numpy())  # the same points ...
+    posed = AnnyBody().pose(meta["phenotype"], meta["pose"]["rotations"], on_ground=False,
+                            translation=np.array([0.4, 0.9, 0.0]))
+    used, faces = main_component_indices(posed.faces, len(posed.vertices))
+    expected = BodyFeatures(posed.vertices[used], faces, it["frame"]).at(it["points"].numpy())
+    np.testing.assert_allclose(it["body"].numpy(), expected, atol=1e-5)  # ... with the fitted body's features
+    assert np.abs(it["body"].numpy()[:, 0] - it0["body"].numpy()[:, 0]).max() > 0.5
+    # the views without a fit keep their scan's body
+    np.testing.assert_array_equal(ds.item(1)["body"].numpy(), ds0.item(1)["body"].numpy())
+    with pytest.raises(InputError, match="fitted_bodies"):
+        BodyNoiseConfig(fitted_bodies=tmp_path / "missing").validate()
+
+
 @pytest.fixture(scope="module")
 def trained_pair(stride_set, tiny_config, tmp_path_factory):
     """A tiny guided model and the same model without the body, trained on the three
@@ -230,8 +265,10 @@ def test_an_image_the_fit_cannot_explain_falls_back_to_the_unguided_model_and_sa
     Image.fromarray(mask.astype(np.uint8) * 255).save(tmp_path / "bar_mask.png")
     rec = guided.load(trained_pair["guided_checkpoint"])
     rec.fallback_checkpoint = trained_pair["unguided_checkpoint"]
-    source = rec.field(tmp_path / "bar.png", tmp_path / "bar_mask.png", load_camera(view.camera))
+    source = rec.field(tmp_path / "bar.png", tmp_path / "bar_mask.png", load_camera(view.camera),
+                       save_body=tmp_path / "bar_body.ply")
     assert source.record["body"]["used"] is False
+    assert (tmp_path / "bar_body.ply").is_file() and any("not used" in n for n in source.notes)
     assert source.record["body"]["fit"]["silhouette_iou"] < guided.digitize.MIN_FIT_IOU
     assert "IoU" in source.record["body"]["fallback"]
     assert any("unguided" in n for n in source.notes)
@@ -239,7 +276,29 @@ def test_an_image_the_fit_cannot_explain_falls_back_to_the_unguided_model_and_sa
     fit = rec.last_fit
     given = rec.field(tmp_path / "bar.png", tmp_path / "bar_mask.png", load_camera(view.camera),
                       body=(fit.posed.vertices, fit.posed.faces))
-    assert given.record["body"] == {"source": "given", "used": True}
+    assert given.record["body"]["source"] == "given" and given.record["body"]["used"] is True
+    assert given.record["body"]["silhouette_iou"] < guided.digitize.MIN_FIT_IOU
+    assert any("given body" in n for n in given.notes)  # a body that does not match the mask is flagged
+
+
+def test_recon_digitize_reads_a_saved_body_back_in_the_mesh_s_frame(trained_pair, stride_set, tmp_path):
+    """--save-body then --body: the same body guides the field, so the meshes agree;
+    without a camera too (the upright output frame)."""
+    import trimesh
+
+    from recon.cli import main
+
+    view = _heldout_view(stride_set)
+    base = ["digitize", str(view.image), "--mask", str(view.mask), "--method", "body-guided", "--checkpoint",
+            str(trained_pair["guided_checkpoint"]), "--resolution", "64", "--device", "cpu", "--no-colors"]
+    for name, extra in (("camera", ["--camera", str(view.camera)]), ("upright", [])):
+        first, second, body = (tmp_path / f"{name}_{k}" for k in ("fitted.ply", "given.ply", "body.ply"))
+        assert main(base + extra + ["-o", str(first), "--save-body", str(body),]) == 0
+        assert main(base + extra + ["-o", str(second), "--body", str(body),]) == 0
+        a, b = (trimesh.load(p, process=False) for p in (first, second))
+        assert len(a.vertices) > 100
+        assert _chamfer_m(np.asarray(a.vertices), np.asarray(b.vertices)) < 1e-4
+    assert main(base + ["-o", str(tmp_path / "x.ply"), "--body", str(tmp_path / "missing.ply")]) != 0
 
 
 def test_unguided_checkpoints_are_refused_by_the_guided_loader(trained_pair):
@@ -269,3 +328,26 @@ def test_recon_fit_body_writes_the_body_and_its_parameters(trained_pair, stride_
     assert record["mesh_frame"] and 0.0 <= record["silhouette_iou"] <= 1.0
     assert main(args) != 0  # the outputs exist: refused without --force
     assert "exists" in capsys.readouterr().err
+
+
+def test_recon_bench_fit_body_scores_the_regressor_and_saves_fits_for_training(trained_pair, stride_set, tmp_path,
+                                                                               capsys):
+    import json
+
+    from recon.bodyfit import load_params
+    from recon.cli import main
+
+    args = ["bench", "fit-body", "--views", str(stride_set), "--image-resolution", "128", "--scans", "2",
+            "--views-per-scan", "1", "--estimator", "regressor", "--checkpoint", str(trained_pair["guided_checkpoint"]),
+            "--save-fits", str(tmp_path / "fits"), "--output-dir", str(tmp_path / "bench")]
+    assert main(args) == 0
+    record = json.loads((tmp_path / "bench" / "bench_fit_body.json").read_text())
+    assert record["estimator"] == "regressor" and len(record["rows"]) == 2
+    assert all(r["start"] == "given 0" and r["mpjpe_cm"] > 0 for r in record["rows"])
+    for r in record["rows"]:
+        fit = load_params(tmp_path / "fits" / r["scan"] / f"{r['view']}.json")
+        assert fit.posed.vertices.shape[1] == 3
+    capsys.readouterr()
+    again = args[:-1] + [str(tmp_path / "bench2")]
+    assert main(again) != 0  # the fits exist: refused without --force
+    assert "exist already" in capsys.readouterr().err

@@ -13,7 +13,16 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from recon.body import AnnyBody, Phenotype, Pose, _limit_bones, joint_angles, random_pose, walk_pose  # noqa: E402
+from recon.body import (  # noqa: E402
+    AnnyBody,
+    Phenotype,
+    Pose,
+    _limit_bones,
+    joint_angles,
+    joint_rotation,
+    random_pose,
+    walk_pose,
+)
 from recon.bodyfit import (  # noqa: E402
     FIT_FORMAT,
     MAIN_JOINTS,
@@ -211,3 +220,65 @@ def test_facing_yaw_is_the_fit_s_start_yaw_convention_and_turns_with_the_camera(
                         start_yaws_deg=(start,))
         fit = fit_body(mask, cam, cfg=cfg)
         assert abs(np.remainder(facing_yaw_deg(fit.posed, cam) - start + 180, 360) - 180) < 1e-3
+
+
+def test_a_given_start_is_placed_as_it_is_and_kept_when_it_explains_the_mask_best(body):
+    gt, camera, mask, normals, dc = _scene(body, 30.0)
+    truth = gt.pose
+    still = FitConfig(iterations=0, start_iterations=0, global_iterations=0, start_yaws_deg=())
+    fit = fit_body(mask, camera, depth_center=dc, cfg=still, starts=[truth], phenotype=PHENOTYPE)
+    assert fit.start == "given 0" and np.isnan(fit.start_yaw_deg)
+    back = BodyFit.from_dict(json.loads(json.dumps(fit.to_dict(), allow_nan=False)))  # no NaN in the JSON
+    assert back.start == "given 0" and np.isnan(back.start_yaw_deg)
+    # the true pose placed on the mask's box at the depth centre is the true body (to a few mm)
+    assert _errors(fit, gt, camera)["mpjpe"] < 1.0
+    # beside the four yaws, the true start has the lowest loss: it is the one kept
+    short = FitConfig(iterations=0, start_iterations=2, global_iterations=2)
+    assert fit_body(mask, camera, depth_center=dc, cfg=short, starts=[truth], phenotype=PHENOTYPE).start == "given 0"
+    with pytest.raises(InputError, match="no start"):
+        fit_body(mask, camera, cfg=still)
+    with pytest.raises(InputError, match=r"starts\[0\]: expected a recon.body.Pose with a root"):
+        fit_body(mask, camera, starts=[Pose({"head": [0.1, 0.0, 0.0]})])
+
+
+def test_the_pose_prior_is_zero_at_the_examples_mean_grows_away_from_it_and_round_trips():
+    from recon.bodyfit import PosePrior
+
+    rng = np.random.default_rng(3)
+    poses = [random_pose(rng) for _ in range(12)]
+    prior = PosePrior.from_poses(poses, floor_deg=10.0)
+    assert prior.count == 12 and prior.energy(prior.mean) == pytest.approx(0.0, abs=1e-12)
+    d = rng.normal(size=prior.mean.shape)
+    e = [prior.energy(prior.mean + s * d) for s in (1.0, 2.0, 4.0)]
+    np.testing.assert_allclose(e[1:], [4 * e[0], 16 * e[0]], rtol=1e-9)  # a quadratic form
+    # an angle the examples never move is held by the floor alone: (20 deg / 10 deg)^2 / n
+    same = [Pose({"root": [0.0, 0.0, 0.0]})] * 3
+    flat = PosePrior.from_poses(same, floor_deg=10.0)
+    off = flat.mean.copy()
+    off[0, 0] += 20.0
+    assert flat.energy(off) == pytest.approx(4.0 / off.size)
+    back = PosePrior.from_dict(json.loads(json.dumps(prior.to_dict())))
+    np.testing.assert_allclose(back.precision, prior.precision)
+    with pytest.raises(InputError, match="at least 2"):
+        PosePrior.from_poses(poses[:1])
+    with pytest.raises(InputError, match="expected mean"):
+        PosePrior(np.zeros((3, 3)), np.eye(9))
+
+
+def test_the_prior_pulls_an_ambiguous_fit_toward_the_example_poses(body):
+    """A front view hides how far a knee bends toward the camera: with a prior made of
+    poses whose left knee is bent, the fit bends it more than without."""
+    from recon.bodyfit import PosePrior
+
+    gt = body.pose(PHENOTYPE, "rest", on_ground=False)
+    center = 0.5 * (gt.vertices.min(0) + gt.vertices.max(0))
+    camera = OrthographicCamera.turntable(center, 2.2, 0.0, 128)
+    mask, _ = render_body(gt.vertices, gt.faces, camera)
+    bent = [Pose({"lowerleg01.L": joint_rotation("lowerleg01.L", (a, 0.0, 0.0))}) for a in (55.0, 65.0, 75.0)]
+    prior = PosePrior.from_poses(bent, floor_deg=5.0)
+    knee = _limit_bones().index("lowerleg01.L")
+    cfg = FitConfig(iterations=30, start_iterations=0, global_iterations=0, start_yaws_deg=(0.0,))
+    plain = fit_body(mask, camera, cfg=cfg, phenotype=PHENOTYPE)
+    held = fit_body(mask, camera, cfg=cfg, phenotype=PHENOTYPE, prior=prior)
+    assert held.losses["prior"] >= 0 and "prior" not in plain.losses
+    assert abs(held.angles()[knee, 0]) > abs(plain.angles()[knee, 0]) + 5.0
