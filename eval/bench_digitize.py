@@ -47,6 +47,8 @@ class BenchDigitizeConfig:
     image_resolution: int = field(default=512, metadata={"help": "which rendered size to feed (rgb_<R>.png)"})
     scans: int = field(default=20, metadata={"help": "held-out scans to use (first N)"})
     views_per_scan: int = field(default=4, metadata={"help": "views per scan (first N, in yaw order)"})
+    view_step: int = field(default=1, metadata={"help": "take every N-th view of a scan (2 of a 90-degree turntable: "
+                                                         "front and back)"})
     surface: SurfaceOverrides = field(default_factory=SurfaceOverrides, metadata={"group": "surface"})
     mask_source: Literal["gt", "auto", "learned", "grabcut"] = field(
         default="gt",
@@ -72,6 +74,9 @@ class BenchDigitizeConfig:
                           "measure a sloppy matte"},
     )
     dense_images: int = field(default=2, metadata={"help": "also extract the first N images densely (slow) for the ratio"})
+    far_voxels: Optional[float] = field(
+        default=None, metadata={"help": "also measure each extraction's share of field evaluations farther than this "
+                                        "many voxels from its surface (recon.extract; after the timed extraction)"})
     device: Literal["auto", "cpu", "cuda"] = field(
         default="cpu", metadata={"help": "where the network runs (auto: CUDA when torch sees a GPU)"})
     keep_meshes: bool = field(default=False, metadata={"help": "write each mesh to OUTPUT_DIR/meshes"})
@@ -158,7 +163,7 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
 
     json_path, chart_path = check_output_files(cmd.output_dir, ["bench_digitize.json", "bench_digitize.png"],
                                                force=cmd.force)
-    items = heldout_images(cmd.views, cmd.image_resolution, cmd.scans, cmd.views_per_scan)
+    items = heldout_images(cmd.views, cmd.image_resolution, cmd.scans, cmd.views_per_scan, cmd.view_step)
     if cmd.mask_source not in MASK_SOURCES:
         raise InputError(f"mask_source: expected {', '.join(MASK_SOURCES)}, got {cmd.mask_source!r}")
     method = load_method(cmd.method, "image")
@@ -312,7 +317,8 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
     for dense in [False] + ([True] if k < cmd.dense_images else []):
         result = rec.digitize(it["image"], mask, cam,
                               extract=ExtractConfig(resolution=cmd.resolution, dense=dense,
-                                                    interpolation=cmd.interpolation), post=cmd.post, colors=False,
+                                                    interpolation=cmd.interpolation, far_voxels=cmd.far_voxels),
+                              post=cmd.post, colors=False,
                               subject_depth_m=depth, normal_maps=normal_maps, **body, **cmd.surface.as_kwargs())
         mesh, record = result.mesh, result.record
         m = evaluate_meshes(mesh, _gt_mesh(str(it["gt"])), EvalConfig())
@@ -325,6 +331,7 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
             "mode": "dense" if dense else "adaptive",
             "seconds": record["seconds"]["total"], "seconds_by_stage": record["seconds"],
             "evaluations": record["extraction"]["evaluations"],
+            "far_evaluation_fraction": record["extraction"].get("far_evaluation_fraction"),
             # the process's peak resident memory while extracting (model and image features included)
             "peak_rss_mb": record["extraction"]["peak_rss_bytes"] / 2**20,
             "chamfer_cm": m.chamfer_cm, "p2s_cm": m.p2s_cm, "normal": m.normal,

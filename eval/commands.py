@@ -11,6 +11,7 @@ from typing import Optional
 from recon.errors import InputError
 from recon.parallel import ExecutorConfig
 
+from .bench_atlas import BenchAtlasConfig
 from .bench_compare import BenchCompareConfig
 from .bench_table import BenchTableConfig
 from .bench_body import BenchFitBodyConfig
@@ -283,6 +284,17 @@ class BenchTableCommand(BenchTableConfig):
         from .bench_table import run_bench_table
 
         return run_bench_table(self)
+
+
+@dataclass
+class BenchAtlasCommand(BenchAtlasConfig):
+    """Every single-image method and setting (and given video models) on the same held-out views: accuracy
+    against seconds and memory, Pareto fronts (JSON + PNG + Markdown)."""
+
+    def main(self) -> int:
+        from .bench_atlas import run_bench_atlas
+
+        return run_bench_atlas(self)
 
 
 @dataclass

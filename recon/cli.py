@@ -68,6 +68,9 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
                    "Render frames of a video into a camera with a trained video model; PSNR and SSIM against its images."),
     }),
     "bench": ("Benchmarks that print figures and write JSON (+ a chart).", {
+        "atlas": ("eval.commands:BenchAtlasCommand",
+                  "Every method and setting on the same held-out views: accuracy against seconds and memory, Pareto "
+                  "fronts (JSON + PNG + Markdown)."),
         "extract": ("eval.commands:BenchExtractCommand",
                     "Benchmark adaptive vs dense extraction on a posed anny body (JSON + PNG chart)."),
         "extract-repeat": ("eval.commands:BenchExtractRepeatCommand",

@@ -69,7 +69,7 @@ if TYPE_CHECKING:  # torch comes with recon.field and trimesh costs most of a CL
     from .field import Bounds, Field
 from .profiling import PeakMemory, Stopwatch, available_memory_bytes
 
-__all__ = ["ExtractConfig", "Extractor", "Extraction", "ExtractStats", "Grid", "extract"]
+__all__ = ["ExtractConfig", "Extractor", "Extraction", "ExtractStats", "Grid", "extract", "far_evaluation_fraction"]
 
 # Values exactly at the level are moved (infinitesimally) outside, so that the sign
 # used for refinement and marching cubes' own inside test always agree and no
@@ -81,6 +81,8 @@ _LOGIT_EPS = 1e-6
 
 INTERPOLATIONS = ("auto", "linear", "logit")
 _VIRTUAL = np.float32(-1.0)  # value of the padding samples: "outside", never evaluated
+#: Evaluated points sampled by ExtractConfig.far_voxels' measurement.
+FAR_SAMPLE = 200_000
 
 
 @dataclass
@@ -117,6 +119,11 @@ class ExtractConfig:
     progress: Optional[bool] = dc_field(
         default=None, metadata={"help": "show progress bars (default: on long work in a terminal)"}
     )
+    far_voxels: Optional[float] = dc_field(
+        default=None,
+        metadata={"help": "also measure the share of field evaluations farther than this many voxels from the "
+                          "extracted surface (work spent where the scene has nothing; a sample of "
+                          f"{FAR_SAMPLE:,} evaluated points, after the timed extraction)"})
 
     def validate(self) -> None:
         if not isinstance(self.resolution, int) or self.resolution < 8:
@@ -131,6 +138,8 @@ class ExtractConfig:
             raise InputError(f"memory_limit_gb: expected a positive number, got {self.memory_limit_gb}")
         if self.interpolation not in INTERPOLATIONS:
             raise InputError(f"interpolation: expected one of {', '.join(INTERPOLATIONS)}, got {self.interpolation!r}")
+        if self.far_voxels is not None and not (math.isfinite(self.far_voxels) and self.far_voxels > 0):
+            raise InputError(f"far_voxels: expected a positive number of voxels, got {self.far_voxels!r}")
 
 
 @dataclass(frozen=True)
@@ -181,6 +190,8 @@ class ExtractStats:
     stage_seconds: dict = dc_field(default_factory=dict)
     peak_rss_bytes: int = 0
     peak_rss_delta_bytes: int = 0
+    far_evaluation_fraction: Optional[float] = None  # with ExtractConfig.far_voxels
+    far_voxels: Optional[float] = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -668,7 +679,13 @@ class Extractor:
             )
         # Dense inside/outside grids for tests and benchmarks, built after the memory
         # measurement so that they do not count against the extraction itself.
-        sign, evaluated = grids() if keep_grid else (None, None)
+        sign, evaluated = grids() if keep_grid or (cfg.far_voxels and not cfg.dense) else (None, None)
+        if cfg.far_voxels:
+            stats.far_voxels = float(cfg.far_voxels)
+            stats.far_evaluation_fraction = far_evaluation_fraction(mesh, grid, None if cfg.dense else evaluated,
+                                                                    cfg.far_voxels)
+        if not keep_grid:
+            sign, evaluated = None, None
         return Extraction(mesh, stats, grid, sign, evaluated)
 
     def _eval_fn(self, field, grid, level, stats, watch):
@@ -788,6 +805,28 @@ def _unsigned(g: np.ndarray, level: float, inside_above: bool, logit: bool = Fal
         x = (g + _logit(level)) if inside_above else (_logit(level) - g)
         return 1.0 / (1.0 + np.exp(-x))
     return (g + np.float32(level)) if inside_above else (np.float32(level) - g)
+
+
+def far_evaluation_fraction(mesh: trimesh.Trimesh, grid: Grid, evaluated: Optional[np.ndarray], voxels: float,
+                            sample: int = FAR_SAMPLE, seed: int = 0) -> float:
+    """The share of evaluated grid points (``evaluated`` (X, Y, Z) bool; None: all of
+    them, a dense grid) farther than ``voxels`` grid spacings from ``mesh``, estimated
+    on a seeded sample of at most ``sample`` of them."""
+    from .meshquery import MeshQuery
+
+    rng = np.random.default_rng(seed)
+    if evaluated is None:
+        n = grid.num_points
+        flat = rng.choice(n, size=min(sample, n), replace=False) if n > sample else np.arange(n)
+        idx = np.stack(np.unravel_index(flat, grid.shape), 1)
+    else:
+        idx = np.argwhere(evaluated)
+        if len(idx) > sample:
+            idx = idx[rng.choice(len(idx), size=sample, replace=False)]
+    if len(idx) == 0:
+        return 0.0
+    d = MeshQuery.from_trimesh(mesh, name="extracted surface").distance(grid.world(idx).astype(np.float64))
+    return float(np.mean(d > voxels * grid.spacing))
 
 
 def extract(field: Field, config: ExtractConfig | None = None, **overrides) -> Extraction:

@@ -306,3 +306,22 @@ def test_thin_bounds_keep_coarse_samples_on_every_axis():
     a, d = _run(field, 200), _run(field, 200, dense=True)
     assert a.grid.shape[2] <= 4
     assert int((a.sign_grid != d.sign_grid).sum()) == 0 and a.mesh.is_watertight
+
+
+def test_far_evaluations_are_the_grid_points_beyond_n_voxels_of_the_surface():
+    """Dense: every grid point is evaluated, so the share is the analytic share of grid
+    points more than 2 voxels from the sphere; adaptive spends almost nothing there."""
+    sphere = SphereField((0.0, 0.0, 0.0), 0.5)
+    dense = extract(sphere, ExtractConfig(resolution=40, dense=True, far_voxels=2.0))
+    g = dense.grid
+    idx = np.stack(np.meshgrid(*[np.arange(n) for n in g.shape], indexing="ij"), -1).reshape(-1, 3)
+    r = np.linalg.norm(g.world(idx).astype(np.float64), axis=1)
+    expected = np.mean(np.abs(r - 0.5) > 2.0 * g.spacing)
+    assert dense.stats.far_evaluation_fraction == pytest.approx(expected, abs=0.01)  # the mesh is within ~0.1 voxel
+    adaptive = extract(sphere, ExtractConfig(resolution=128, coarse_resolution=16, far_voxels=2.0))
+    dense_128 = extract(sphere, ExtractConfig(resolution=128, dense=True, far_voxels=2.0))
+    assert adaptive.stats.far_evaluation_fraction < 0.5 * dense_128.stats.far_evaluation_fraction
+    assert adaptive.sign_grid is None  # measured without keeping the grids
+    assert extract(sphere, ExtractConfig(resolution=40)).stats.far_evaluation_fraction is None
+    with pytest.raises(InputError, match="far_voxels"):
+        ExtractConfig(far_voxels=0.0).validate()
