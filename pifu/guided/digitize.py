@@ -28,7 +28,8 @@ from ..digitize import PreparedImage, Reconstructor
 __all__ = ["GuidedReconstructor", "load", "MIN_FIT_IOU", "MAX_LIMIT_EXCESS_DEG", "crop_camera", "body_from_file"]
 
 #: A fitted body whose silhouette has a lower IoU with the mask is not trusted (fallback).
-#: Chosen on the held-out views (docs/BENCHMARKS.md, "Body-guided digitization").
+#: A judgement, not calibrated: on the held-out views the guided meshes are worse than
+#: PIFu's at every fit IoU (docs/BENCHMARKS.md, "Body-guided digitization").
 MIN_FIT_IOU = 0.7
 #: ... nor one with a joint this far (degrees) beyond recon.body.JOINT_LIMITS.
 MAX_LIMIT_EXCESS_DEG = 15.0
