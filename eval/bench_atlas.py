@@ -49,7 +49,8 @@ class BenchAtlasConfig:
                         metadata={"help": "held-out single-image set (recon synth single-image of scans never trained on)"})
     output_dir: Path = field(default=Path("out/atlas"), metadata={"help": "folder for atlas.json/.png/.md and runs/"})
     methods: tuple[str, ...] = field(default=("pifu", "pifuhd", "body-guided"),
-                                     metadata={"help": "single-image methods (recon.methods); none: only video"})
+                                     metadata={"help": "single-image methods (recon.methods); `none`: only the "
+                                                       "video models"})
     checkpoints: tuple[str, ...] = field(
         default=(), metadata={"help": "METHOD=PATH: a method's model.safetensors (default: its shipped one)"})
     resolutions: tuple[int, ...] = field(default=(128, 192, 256, 384, 512),
@@ -67,6 +68,8 @@ class BenchAtlasConfig:
         default=(), metadata={"help": "calibrated video models (recon video calibrate), one point each per "
                                       "resolution; labelled by their folder's name"})
     video_frames: tuple[int, ...] = field(default=(0,), metadata={"help": "frames each video model is scored on"})
+    video_hull_voxel_m: float = field(default=0.005, metadata={"help": "grid spacing (m) of recon bench video's "
+                                                                       "visual-hull baselines"})
     far_voxels: float = field(default=2.0, metadata={"help": "a field evaluation farther than this many voxels from "
                                                              "the surface counts as spent where the scene has nothing"})
     quick: bool = field(default=False, metadata={"help": "a few-minute check: 1 view, resolutions 128 and 192, "
@@ -77,7 +80,10 @@ class BenchAtlasConfig:
         """The settings run: ``--quick``'s in place of the grid."""
         import dataclasses
 
-        return dataclasses.replace(self, **QUICK) if self.quick else self
+        cfg = dataclasses.replace(self, **QUICK) if self.quick else self
+        if tuple(cfg.methods) == ("none",):
+            cfg = dataclasses.replace(cfg, methods=())
+        return cfg
 
     def validate(self) -> None:
         from recon.methods import load_method
@@ -217,7 +223,8 @@ def run_bench_atlas(cmd: BenchAtlasConfig) -> int:
                 out.mkdir(parents=True, exist_ok=True)
                 t0 = time.perf_counter()
                 _run(["bench", "video", str(model), "--resolution", str(res), "--frames",
-                      *map(str, cfg.video_frames), "--output-dir", str(out), "--force"], cfg.threads[-1],
+                      *map(str, cfg.video_frames), "--hull-voxel-m", str(cfg.video_hull_voxel_m),
+                      "--output-dir", str(out), "--force"], cfg.threads[-1],
                      out / "log.txt")
                 seconds_path.write_text(json.dumps({"seconds_per_frame": (time.perf_counter() - t0)
                                                     / max(1, len(cfg.video_frames))}))

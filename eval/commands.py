@@ -288,8 +288,7 @@ class BenchTableCommand(BenchTableConfig):
 
 @dataclass
 class BenchAtlasCommand(BenchAtlasConfig):
-    """Every single-image method and setting (and given video models) on the same held-out views: accuracy
-    against seconds and memory, Pareto fronts (JSON + PNG + Markdown)."""
+    """Every method and setting on the same held-out views: accuracy against seconds and memory, Pareto fronts."""
 
     def main(self) -> int:
         from .bench_atlas import run_bench_atlas

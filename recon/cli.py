@@ -54,8 +54,8 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         "segmenter": ("pifu.segmenter_training:SegmenterTrainConfig",
                       "Train the person segmenter on a photo-like single-image set."),
         "body-regressor": ("pifu.body_regressor_training:BodyRegressorTrainConfig",
-                           "Train the body regressor (anny pose and phenotype from one image: the body fit's start) "
-                           "on a single-image set."),
+                           "Train the body regressor (pose and phenotype from the person's crop) on a single-image set "
+                           "of anny scans."),
     }),
     "video": ("Reconstruct a person from a multi-view video (Neural Body).", {
         "train": (METHODS["neuralbody"].train_command, METHODS["neuralbody"].train_summary),
@@ -70,7 +70,7 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
     "bench": ("Benchmarks that print figures and write JSON (+ a chart).", {
         "atlas": ("eval.commands:BenchAtlasCommand",
                   "Every method and setting on the same held-out views: accuracy against seconds and memory, Pareto "
-                  "fronts (JSON + PNG + Markdown)."),
+                  "fronts."),
         "extract": ("eval.commands:BenchExtractCommand",
                     "Benchmark adaptive vs dense extraction on a posed anny body (JSON + PNG chart)."),
         "extract-repeat": ("eval.commands:BenchExtractRepeatCommand",

@@ -88,6 +88,13 @@ def test_the_calibrated_model_meshes_a_frame_in_the_world_through_the_pipeline(t
     assert set(meshes) == {"method", "naked body", "visual hull (4 views)"} and bench["held_out_views"] == []
     assert all(np.isfinite(m["chamfer_cm"]) for m in meshes.values())
     assert meshes["naked body"]["p2s_cm"] < meshes["visual hull (4 views)"]["p2s_cm"]  # the body lies inside its clothes
+    # the atlas takes the video model as a point per resolution, from the same bench
+    assert main(["bench", "atlas", "--methods", "none", "--video-models", str(tmp_path / "cal.safetensors"),
+                 "--resolutions", "32", "--video-frames", "0", "--video-hull-voxel-m", "0.03",
+                 "--output-dir", str(tmp_path / "atlas")]) == 0
+    (point,) = json.loads((tmp_path / "atlas" / "atlas.json").read_text())["rows"]
+    assert point["kind"] == "video" and point["resolution"] == 32 and point["pareto"] is True
+    assert point["chamfer_cm"] == pytest.approx(bench["summary"]["method"]["chamfer_cm"], rel=0.05)
     # two frames on two workers: the rows of one after the other, in frame order
     for name, workers in (("b1", "1"), ("b2", "2")):
         assert main(["bench", "video", str(tmp_path / "cal.safetensors"), "--frames", "1", "0", "--resolution", "32",

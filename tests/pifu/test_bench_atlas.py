@@ -67,3 +67,13 @@ def test_a_tiny_atlas_measures_every_setting_once_and_resumes(tiny_set, tmp_path
     assert json.loads((out / "atlas.json").read_text())["rows"] == rows
     assert main(["bench", "atlas", "--views", str(tiny_set), "--methods", "nope", "--output-dir",
                  str(tmp_path / "x")]) != 0
+
+
+def test_quick_mode_runs_its_few_minute_grid(tiny_set, tmp_path):
+    out = tmp_path / "quick"
+    assert main(["bench", "atlas", "--quick", "--views", str(tiny_set), "--methods", "pifu", "--image-resolution",
+                 "128", "--view-step", "1", "--output-dir", str(out)]) == 0
+    atlas = json.loads((out / "atlas.json").read_text())
+    assert atlas["quick"] is True
+    assert sorted((r["resolution"], r["threads"], r["mode"], r["images"]) for r in atlas["rows"]) == [
+        (128, 2, "adaptive", 1), (128, 2, "dense", 1), (192, 2, "adaptive", 1)]

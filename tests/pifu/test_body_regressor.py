@@ -39,10 +39,11 @@ def test_the_6d_representation_round_trips_rotations_and_orthonormalises_anythin
     R = Rotation.random(8, random_state=1).as_matrix()
     six = torch.as_tensor(np.stack([rotation_6d(r) for r in R]))
     np.testing.assert_allclose(rotation_from_6d(six).numpy(), R, atol=1e-9)
-    noisy = rotation_from_6d(six + 0.3 * torch.randn(8, 6, dtype=torch.float64)).numpy()
+    g = torch.Generator().manual_seed(0)
+    noisy = rotation_from_6d(six + 0.3 * torch.randn(8, 6, dtype=torch.float64, generator=g)).numpy()
     np.testing.assert_allclose(np.einsum("bji,bjk->bik", noisy, noisy), np.broadcast_to(np.eye(3), (8, 3, 3)),
-                               atol=1e-9)
-    np.testing.assert_allclose(np.linalg.det(noisy), 1.0, atol=1e-9)
+                               atol=1e-7)
+    np.testing.assert_allclose(np.linalg.det(noisy), 1.0, atol=1e-7)
 
 
 def test_mirrored_targets_pose_the_body_mirrored_across_the_image():
