@@ -540,7 +540,13 @@ def _check_mask(mask: Any, camera: OrthographicCamera) -> np.ndarray:
     return arr
 
 
-def _check_inputs(mask, camera, normals, depth_center, cfg, init_pose, phenotype):
+def _check_fit_bones(pose: Pose, what: str) -> None:
+    extra = sorted(set(pose.rotations) - set(_limit_bones()) - {"root"})
+    if extra:
+        raise InputError(f"{what}: the fit poses only root and the bones of JOINT_LIMITS; it cannot keep {extra}")
+
+
+def _check_inputs(mask, camera, normals, depth_center, cfg, init_pose, phenotype, starts=(), prior=None):
     if not isinstance(camera, OrthographicCamera):
         raise InputError(f"camera: expected an OrthographicCamera, got {type(camera).__name__}")
     mask = _check_mask(mask, camera)
@@ -565,15 +571,17 @@ def _check_inputs(mask, camera, normals, depth_center, cfg, init_pose, phenotype
     if init_pose is not None:
         if not isinstance(init_pose, Pose):
             raise InputError(f"init_pose: expected a recon.body.Pose, got {type(init_pose).__name__}")
-        extra = sorted(set(init_pose.rotations) - set(_limit_bones()) - {"root"})
-        if extra:
-            raise InputError(
-                f"init_pose: the fit poses only root and the bones of JOINT_LIMITS; "
-                f"it cannot keep {extra}"
-            )
+        _check_fit_bones(init_pose, "init_pose")
+    starts = list(starts)
+    for i, start in enumerate(starts):
+        if not isinstance(start, Pose) or "root" not in start.rotations:
+            raise InputError(f"starts[{i}]: expected a recon.body.Pose with a root rotation")
+        _check_fit_bones(start, f"starts[{i}]")
+    if prior is not None and not isinstance(prior, PosePrior):
+        raise InputError(f"prior: expected a recon.bodyfit.PosePrior, got {type(prior).__name__}")
     if phenotype is not None and not isinstance(phenotype, Phenotype):
         raise InputError(f"phenotype: expected a recon.body.Phenotype, got {type(phenotype).__name__}")
-    return mask, normals, float(depth_center)
+    return mask, normals, float(depth_center), starts
 
 
 class _Problem:
@@ -764,16 +772,8 @@ def fit_body(
     :attr:`BodyFit.silhouette_iou` flags an input the body cannot explain.
     """
     t0 = time.perf_counter()
-    mask, normals, depth_center = _check_inputs(mask, camera, normals, depth_center, cfg, init_pose, phenotype)
-    if prior is not None and not isinstance(prior, PosePrior):
-        raise InputError(f"prior: expected a recon.bodyfit.PosePrior, got {type(prior).__name__}")
-    starts = list(starts)
-    for i, start in enumerate(starts):
-        if not isinstance(start, Pose) or "root" not in start.rotations:
-            raise InputError(f"starts[{i}]: expected a recon.body.Pose with a root rotation")
-        extra = sorted(set(start.rotations) - set(_limit_bones()) - {"root"})
-        if extra:
-            raise InputError(f"starts[{i}]: the fit poses only root and the bones of JOINT_LIMITS; it cannot keep {extra}")
+    mask, normals, depth_center, starts = _check_inputs(mask, camera, normals, depth_center, cfg, init_pose,
+                                                        phenotype, starts, prior)
     torch = _torch()
     body = AnnyBody()
     model = body.model
