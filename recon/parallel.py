@@ -21,8 +21,10 @@ Two backends run the jobs (:class:`ExecutorConfig`, ``--backend``): ``local``, t
 spawn pool above (the default), and ``ray``, tasks on a Ray cluster (``--address``;
 without one, a Ray instance on this machine). Ray is an optional extra (``pip install
 recon[ray]``). On Ray each job declares one CPU and, where the caller knows it, its
-memory; a job that fails is retried ``--retries`` times before its error is raised,
-and Ctrl-C cancels pending and running tasks. Jobs write their outputs themselves,
+memory; at most one task per cluster CPU is in flight. A job that fails is retried
+``--retries`` times before its error is raised (no new jobs start, running ones
+finish), and Ctrl-C ends running tasks (by shutting down the Ray connection this
+call opened; none further start). Jobs write their outputs themselves,
 atomically, so the output folder may be on storage the cluster's nodes share, and
 resuming works the same on either backend.
 """
@@ -163,15 +165,39 @@ def _run_on_ray(fn: Callable, jobs: Sequence[tuple], workers: int, done: Callabl
     if memory_gb:
         options["memory"] = int(memory_gb * 2**30)
     task = ray.remote(**options)(fn)
-    pending = [task.remote(*job) for job in jobs]
+    # At most one task per CPU of the cluster is in flight, the rest wait here: so a
+    # failed job stops the run without cancelling anything. Ray's cancel can race a task
+    # that is completing and abort this whole process on a failed internal check (seen
+    # with Ray 2.61); a task that is running is left to finish instead (outputs are
+    # written atomically, so what it writes is whole).
+    capacity = max(1, int(ray.cluster_resources().get("CPU", workers)))
+    queue = iter(jobs)
+    in_flight: list = []
+
+    def submit() -> None:
+        for job in queue:
+            in_flight.append(task.remote(*job))
+            if len(in_flight) >= capacity:
+                return
+
     try:
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
+        submit()
+        while in_flight:
+            ready, in_flight[:] = ray.wait(in_flight, num_returns=1)
             for ref in ready:
                 done(ray.get(ref))  # a task's exception is raised here as its own type (RayTaskError subclasses it)
-    except BaseException:
-        for ref in pending:
-            ray.cancel(ref, force=True)  # running tasks are killed, queued ones never start
+            submit()
+    except Exception:
+        for ref in in_flight:  # no new tasks; the running ones finish, their errors are not the first
+            try:
+                done(ray.get(ref))
+            except Exception:
+                pass
+        raise
+    except BaseException:  # Ctrl-C: running tasks end with the Ray instance we started (below)
+        if not started:  # the caller's instance lives on, so its tasks are cancelled here
+            for ref in in_flight:
+                ray.cancel(ref, force=True)
         raise
     finally:
         if started:

@@ -160,42 +160,60 @@ def _untimed(record):
     return record
 
 
-def test_ray_backend_same_files_retries_and_errors(tmp_path):
-    """On a local Ray instance: the same scans, byte for byte, as the local pool; a failed
-    item is retried (--retries) and, past its retries, its error reaches the caller."""
-    ray = pytest.importorskip("ray")
-    import importlib
+RAY_CHECKS = textwrap.dedent('''
+    import importlib, json, sys
+    from pathlib import Path
 
+    import ray
+    import ray.cloudpickle
+
+    folder = Path(sys.argv[1])
+    sys.path.insert(0, str(folder))
+    flaky_module = importlib.import_module("flakyjobs")
     from eval.synth import ScanSetConfig, write_scan_set
-    from recon.parallel import ExecutorConfig
+    from recon.parallel import ExecutorConfig, run_jobs
 
-    (tmp_path / "flakyjobs.py").write_text(FLAKY)
-    sys.path.insert(0, str(tmp_path))
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    ray.cloudpickle.register_pickle_by_value(flaky_module)  # the test's module is not on the workers' path
     try:
-        flaky_module = importlib.import_module("flakyjobs")
-        ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
-        import ray.cloudpickle
-
-        ray.cloudpickle.register_pickle_by_value(flaky_module)  # the test's module is not on the workers' path
         cfg = ScanSetConfig(count=2, seed=5, workers=2, tiny=True)
-        write_scan_set(tmp_path / "local", cfg, progress=False)
-        write_scan_set(tmp_path / "ray", cfg, progress=False, executor=ExecutorConfig(backend="ray"))
-        for i in range(2):
-            a, b = (tmp_path / backend / f"scan_0000{i}" for backend in ("local", "ray"))
-            assert (a / "scan.ply").read_bytes() == (b / "scan.ply").read_bytes(), f"scan {i} differs"
-            assert _untimed(json.loads((a / "meta.json").read_text())) == _untimed(
-                json.loads((b / "meta.json").read_text()))  # the same record but for how long each stage took
-        jobs = [(str(tmp_path), i) for i in range(3)]
-        got = run_jobs(flaky_module.flaky, jobs, workers=2, executor=ExecutorConfig(backend="ray", retries=1))
-        assert sorted(got) == [0, 1, 2]  # each failed once, was retried, and passed
-        for marker in tmp_path.glob("attempt_*"):
+        write_scan_set(folder / "local", cfg, progress=False)
+        write_scan_set(folder / "ray", cfg, progress=False, executor=ExecutorConfig(backend="ray"))
+        jobs = [(str(folder), i) for i in range(3)]
+        retried = run_jobs(flaky_module.flaky, jobs, workers=2, executor=ExecutorConfig(backend="ray", retries=1))
+        for marker in folder.glob("attempt_*"):
             marker.unlink()
-        with pytest.raises(RuntimeError, match="first attempt fails"):
+        try:
             run_jobs(flaky_module.flaky, jobs, workers=2, executor=ExecutorConfig(backend="ray", retries=0))
+            error = None
+        except RuntimeError as exc:
+            error = str(exc)
+        attempted = sorted(int(m.name.split("_")[1]) for m in folder.glob("attempt_*"))
     finally:
         ray.shutdown()
-        sys.path.remove(str(tmp_path))
-        sys.modules.pop("flakyjobs", None)
+    print(json.dumps({"retried": sorted(retried), "error": error, "attempted": attempted}))
+''')
+
+
+def test_ray_backend_same_files_retries_and_errors(tmp_path):
+    """On a local Ray instance: the same scans, byte for byte, as the local pool; a failed
+    item is retried (--retries) and, past its retries, its error reaches the caller and no
+    further item starts. Ray runs in a child process: an abort inside Ray is then this
+    test's failure, with Ray's words, rather than the end of the whole test run."""
+    pytest.importorskip("ray")
+    (tmp_path / "flakyjobs.py").write_text(FLAKY)
+    proc = subprocess.run([sys.executable, "-c", RAY_CHECKS, str(tmp_path)], capture_output=True, text=True,
+                          timeout=600, cwd=os.getcwd())
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    for i in range(2):
+        a, b = (tmp_path / backend / f"scan_0000{i}" for backend in ("local", "ray"))
+        assert (a / "scan.ply").read_bytes() == (b / "scan.ply").read_bytes(), f"scan {i} differs"
+        assert _untimed(json.loads((a / "meta.json").read_text())) == _untimed(
+            json.loads((b / "meta.json").read_text()))  # the same record but for how long each stage took
+    assert got["retried"] == [0, 1, 2]  # each failed once, was retried, and passed
+    assert got["error"] is not None and "first attempt fails" in got["error"]
+    assert got["attempted"] == [0, 1]  # two CPUs: two items ran and failed, the third never started
 
 
 def test_executor_settings_are_checked():
