@@ -12,6 +12,7 @@ from recon.errors import InputError
 from recon.parallel import ExecutorConfig
 
 from .bench_atlas import BenchAtlasConfig
+from .bench_stress import BenchStressConfig
 from .bench_compare import BenchCompareConfig
 from .bench_table import BenchTableConfig
 from .bench_body import BenchFitBodyConfig
@@ -294,6 +295,16 @@ class BenchAtlasCommand(BenchAtlasConfig):
         from .bench_atlas import run_bench_atlas
 
         return run_bench_atlas(self)
+
+
+@dataclass
+class BenchStressCommand(BenchStressConfig):
+    """How each method degrades where methods fail: curves and where each breaks."""
+
+    def main(self) -> int:
+        from .bench_stress import run_bench_stress
+
+        return run_bench_stress(self)
 
 
 @dataclass

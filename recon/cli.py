@@ -71,6 +71,10 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         "atlas": ("eval.commands:BenchAtlasCommand",
                   "Every method and setting on the same held-out views: accuracy against seconds and memory, Pareto "
                   "fronts."),
+        "stress": ("eval.commands:BenchStressCommand",
+                   "How each method degrades where methods fail (matte, occlusion, resolution, framing, camera, "
+                   "unseen poses, loose clothes; video: views, pose, mask and camera noise, frames): curves, where "
+                   "each breaks (JSON + PNG + Markdown)."),
         "extract": ("eval.commands:BenchExtractCommand",
                     "Benchmark adaptive vs dense extraction on a posed anny body (JSON + PNG chart)."),
         "extract-repeat": ("eval.commands:BenchExtractRepeatCommand",
