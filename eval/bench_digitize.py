@@ -74,6 +74,14 @@ class BenchDigitizeConfig:
                           "measure a sloppy matte"},
     )
     dense_images: int = field(default=2, metadata={"help": "also extract the first N images densely (slow) for the ratio"})
+    target_error_cm: Optional[float] = field(
+        default=None, metadata={"flag": "--target-error", "metavar": "CM",
+                                "help": "digitize with recon digitize --target-error CM (the resolution chosen coarse "
+                                        "to fine) and check each choice against an extraction at "
+                                        "--reference-resolution: how often the mesh is within CM of it"})
+    max_resolution: int = field(default=512, metadata={"help": "with --target-error: the finest resolution tried"})
+    reference_resolution: int = field(
+        default=768, metadata={"help": "with --target-error: the extraction each chosen mesh is checked against"})
     far_voxels: Optional[float] = field(
         default=None, metadata={"help": "also measure each extraction's share of field evaluations farther than this "
                                         "many voxels from its surface (recon.extract; after the timed extraction)"})
@@ -221,6 +229,17 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
                         "seconds_per_image": stat(rs, "seconds")}
                     for p in sorted({r["pose"] for r in ada}) for rs in [[r for r in ada if r["pose"] == p]]},
     }
+    targets = [r["target_error"] for r in ada if "target_error" in r]
+    if targets:
+        summary["target_error"] = {
+            "target_error_cm": cmd.target_error_cm, "reference_resolution": cmd.reference_resolution,
+            "held_fraction": float(np.mean([t["held"] for t in targets])),  # within CM of the reference extraction
+            "met_fraction": float(np.mean([t["met"] for t in targets])),  # the ladder stopped below its maximum
+            "chosen_resolutions": {str(r): sum(t["chosen_resolution"] == r for t in targets)
+                                   for r in sorted({t["chosen_resolution"] for t in targets})},
+            "to_reference_cm": stat(targets, "to_reference_cm"),
+            "ladder_seconds": stat(targets, "seconds"),
+        }
     bodies = [r["body"] for r in ada if "body" in r]
     if bodies:
         summary["body_used_fraction"] = float(np.mean([b["used"] for b in bodies]))
@@ -245,6 +264,8 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         "checkpoint": str(cmd.checkpoint or method.SHIPPED_CHECKPOINT),
         "checkpoint_info": rec.info,
         "resolution": cmd.resolution,
+        **({"target_error_cm": cmd.target_error_cm, "max_resolution": cmd.max_resolution}
+           if cmd.target_error_cm else {}),
         "interpolation": cmd.interpolation,
         "post": asdict(cmd.post),
         "inference": inference,
@@ -268,6 +289,11 @@ def run_bench_digitize(cmd: BenchDigitizeConfig) -> int:
         f"(median {s['chamfer_cm']['median']:.2f}), P2S {s['p2s_cm']['mean']:.2f} cm, normal {s['normal']['mean']:.4f}; "
         f"{s['seconds_per_image']['median']:.2f} s per image (median, adaptive {cmd.resolution}^3)"
     )
+    if "target_error" in s:
+        t = s["target_error"]
+        print(f"target error {cmd.target_error_cm:g} cm: within it of the {cmd.reference_resolution}^3 extraction in "
+              f"{100 * t['held_fraction']:.0f}% of the images; resolutions chosen {t['chosen_resolutions']}; ladder "
+              f"{t['ladder_seconds']['median']:.2f} s (median)")
     if den:
         print(f"dense {cmd.resolution}^3: {s['dense']['seconds_per_image']['median']:.1f} s per image, "
               f"{s['dense']['speedup_median']:.1f}x slower than adaptive on the same images")
@@ -314,10 +340,12 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
     body = {"body": _gt_body(str(it["gt"]))} if guided and cmd.body_source == "gt" else {}
     if guided and cmd.body_source == "alone":
         return k, [_body_alone_row(rec, it, mask, cam, depth, mask_iou)], None
+    target = {"target_error_cm": cmd.target_error_cm, "max_resolution": cmd.max_resolution}
     for dense in [False] + ([True] if k < cmd.dense_images else []):
         result = rec.digitize(it["image"], mask, cam,
                               extract=ExtractConfig(resolution=cmd.resolution, dense=dense,
-                                                    interpolation=cmd.interpolation, far_voxels=cmd.far_voxels),
+                                                    interpolation=cmd.interpolation, far_voxels=cmd.far_voxels,
+                                                    **(target if cmd.target_error_cm and not dense else {})),
                               post=cmd.post, colors=False,
                               subject_depth_m=depth, normal_maps=normal_maps, **body, **cmd.surface.as_kwargs())
         mesh, record = result.mesh, result.record
@@ -341,8 +369,27 @@ def bench_item(cmd: BenchDigitizeConfig, k: int, it: dict) -> tuple[int, list[di
             "fill": record["fill"], "mask_iou": mask_iou, "mask_seconds": t_mask,
             "components_removed": _components_removed(record),
             **({"body": record["body"]} if "body" in record else {}),
+            **({"target_error": _target_check(cmd, rec, it, mask, cam, depth, normal_maps, body, mesh, record)}
+               if cmd.target_error_cm and not dense else {}),
         })
     return k, rows, inference
+
+
+def _target_check(cmd: BenchDigitizeConfig, rec, it: dict, mask, cam, depth, normal_maps, body: dict, mesh,
+                  record: dict) -> dict:
+    """The chosen resolution's record, and its mesh's distance to the same field
+    extracted at ``--reference-resolution``: whether the target held."""
+    from recon.extract import ExtractConfig
+    from recon.target import mesh_change_cm
+
+    ref = rec.digitize(it["image"], mask, cam, extract=ExtractConfig(resolution=cmd.reference_resolution,
+                                                                      interpolation=cmd.interpolation),
+                       post=cmd.post, colors=False, subject_depth_m=depth, normal_maps=normal_maps, **body,
+                       **cmd.surface.as_kwargs())
+    change = mesh_change_cm(mesh, ref.mesh)  # both in the world frame (metres)
+    chosen = record["target_error"]
+    return {**chosen, "to_reference_cm": change, "held": change <= cmd.target_error_cm,
+            "reference_resolution": cmd.reference_resolution}
 
 
 @functools.lru_cache(maxsize=2)

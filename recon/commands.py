@@ -32,6 +32,11 @@ def _print_written(path: Path, record: dict) -> None:
     print(f"wrote {path}: {record['vertices']} vertices, {record['faces']} faces, watertight={record['watertight']}"
           f"{speck}; {s['mode']} {s['resolution']}: {s['evaluations']} evaluations ({100 * s['evaluated_fraction']:.2f}% "
           f"of dense); {record['seconds']['total']:.2f} s")
+    target = record.get("target_error")
+    if target:
+        tried = ", ".join(str(st["resolution"]) for st in target["steps"])
+        print(f"target error {target['target_error_cm']:g} cm: {'met' if target['met'] else 'NOT met'} at "
+              f"{target['chosen_resolution']} (tried {tried}; {target['seconds']:.2f} s)")
 
 
 @dataclass
@@ -152,6 +157,12 @@ class DigitizeCommand:
         default=None, metadata={"help": "model.safetensors from recon train (default: the method's shipped model)"}
     )
     resolution: int = field(default=256, metadata={"help": "extraction grid resolution along the view cube"})
+    target_error_cm: Optional[float] = field(
+        default=None, metadata={"flag": "--target-error", "metavar": "CM",
+                                "help": "instead of --resolution: the cheapest resolution whose mesh is within CM of "
+                                        "the field's own surface, found coarse to fine (recon.target; the record's "
+                                        "target_error lists the resolutions tried)"})
+    max_resolution: int = field(default=512, metadata={"help": "with --target-error: the finest resolution tried"})
     dense: bool = field(default=False, metadata={"help": "evaluate the dense grid instead of adaptively"})
     coarse_resolution: int = field(
         default=ExtractConfig.coarse_resolution,
@@ -335,7 +346,8 @@ class DigitizeCommand:
 
     def _extract(self) -> ExtractConfig:
         return ExtractConfig(resolution=self.resolution, dense=self.dense, coarse_resolution=self.coarse_resolution,
-                             memory_limit_gb=self.memory_limit_gb, interpolation=self.interpolation)
+                             memory_limit_gb=self.memory_limit_gb, interpolation=self.interpolation,
+                             target_error_cm=self.target_error_cm, max_resolution=self.max_resolution)
 
 
 @functools.lru_cache(maxsize=2)

@@ -124,6 +124,14 @@ class ExtractConfig:
         metadata={"help": "also measure the share of field evaluations farther than this many voxels from the "
                           "extracted surface (work spent where the scene has nothing; a sample of "
                           f"{FAR_SAMPLE:,} evaluated points, after the timed extraction)"})
+    target_error_cm: Optional[float] = dc_field(
+        default=None,
+        metadata={"flag": "--target-error", "metavar": "CM",
+                  "help": "instead of --resolution: the cheapest resolution whose mesh is within this many cm of the "
+                          "field's own surface, found coarse to fine (64, 96, 128, ... until two successive meshes "
+                          "differ by at most CM; recon.target). Bounds the extraction's error, not the method's"})
+    max_resolution: int = dc_field(
+        default=512, metadata={"help": "with --target-error: the finest resolution tried"})
 
     def validate(self) -> None:
         if not isinstance(self.resolution, int) or self.resolution < 8:
@@ -140,6 +148,13 @@ class ExtractConfig:
             raise InputError(f"interpolation: expected one of {', '.join(INTERPOLATIONS)}, got {self.interpolation!r}")
         if self.far_voxels is not None and not (math.isfinite(self.far_voxels) and self.far_voxels > 0):
             raise InputError(f"far_voxels: expected a positive number of voxels, got {self.far_voxels!r}")
+        if self.target_error_cm is not None:
+            if not (isinstance(self.target_error_cm, (int, float)) and math.isfinite(self.target_error_cm)
+                    and self.target_error_cm > 0):
+                raise InputError(f"target_error: expected a positive number of centimetres, got {self.target_error_cm!r}")
+            from .target import ladder
+
+            ladder(self.max_resolution)  # checks it
 
 
 @dataclass(frozen=True)

@@ -89,7 +89,8 @@ def field_to_mesh(source: "MethodField | Field", extract: "Optional[ExtractConfi
     :class:`MethodField`, or a bare field that lives in the world frame).
 
     The record: the method's own keys, then ``frame``, ``field`` (the field's
-    description), ``extraction`` (:class:`recon.extract.ExtractStats`), ``post``
+    description), ``extraction`` (:class:`recon.extract.ExtractStats`; with a target error, also
+    ``target_error``: the resolutions tried, :mod:`recon.target`), ``post``
     (:class:`recon.post.PostReport`), ``notes``, ``seconds`` (the method's stages, then
     ``extract``, ``post``, ``colors`` and ``total``), ``vertices``, ``faces``,
     ``watertight``."""
@@ -102,7 +103,17 @@ def field_to_mesh(source: "MethodField | Field", extract: "Optional[ExtractConfi
     elif not isinstance(source, MethodField):
         raise InputError(f"field_to_mesh: expected a MethodField or a Field, got {type(source).__name__}")
     t0 = time.perf_counter()
-    result = Extractor(extract or ExtractConfig()).extract(source.field)
+    extract = extract or ExtractConfig()
+    target = None
+    if extract.target_error_cm is not None:
+        from .target import extract_to_target
+
+        extract.validate()
+        # field units to world metres: the cube root of the transform's volume scale
+        scale = 1.0 if source.to_world is None else float(abs(np.linalg.det(source.to_world[:3, :3]))) ** (1 / 3)
+        result, target = extract_to_target(source.field, extract, scale)
+    else:
+        result = Extractor(extract).extract(source.field)
     t_ext = time.perf_counter()
     mesh = result.mesh
     if source.to_world is not None and len(mesh.vertices):
@@ -120,8 +131,9 @@ def field_to_mesh(source: "MethodField | Field", extract: "Optional[ExtractConfi
         "frame": source.frame,
         "field": source.field.describe(),
         "extraction": result.stats.to_dict(),
+        **({"target_error": target} if target is not None else {}),
         "post": report.to_dict(),
-        "notes": list(source.notes) + list(report.notes),
+        "notes": list(source.notes) + ([target["note"]] if target and "note" in target else []) + list(report.notes),
         "seconds": seconds,
         "vertices": len(mesh.vertices),
         "faces": len(mesh.faces),

@@ -74,6 +74,12 @@ def test_the_calibrated_model_meshes_a_frame_in_the_world_through_the_pipeline(t
     record = json.loads((tmp_path / "m.json").read_text())["frames"][0]
     assert record["density_level"] == cal.level and record["video_frame"] == 0
     assert main(["video", "mesh", str(run / "model.safetensors"), "-o", str(tmp_path / "m2")]) == 2  # uncalibrated
+    # --target-error: the resolution chosen coarse to fine, the ladder in the frame's record
+    assert main(["video", "mesh", str(tmp_path / "cal.safetensors"), "-o", str(tmp_path / "t"), "--frames", "0",
+                 "--target-error", "2", "--max-resolution", "96", "--stats", str(tmp_path / "t.json")]) == 0
+    target = json.loads((tmp_path / "t.json").read_text())["frames"][0]["target_error"]
+    assert target["steps"][0]["resolution"] == 64 and target["chosen_resolution"] in (64, 96)
+    assert target["met"] == (target["steps"][-1]["change_cm"] is not None and target["steps"][-1]["change_cm"] <= 2)
     # both frames on two worker processes: the same files as one after the other in this one
     for name, workers in (("serial", "1"), ("pool", "2")):
         assert main(["video", "mesh", str(tmp_path / "cal.safetensors"), "-o", str(tmp_path / name), "--resolution",

@@ -543,3 +543,30 @@ def test_folder_on_two_workers_gives_the_same_meshes(tmp_path, person_image, wri
     assert main(["digitize", str(photos), "-o", str(tmp_path / "two"), "--workers", "2", *fast]) == 0
     for name in ("a", "b"):
         assert (tmp_path / "one" / f"{name}.ply").read_bytes() == (tmp_path / "two" / f"{name}.ply").read_bytes()
+
+
+def test_digitize_and_its_bench_take_a_target_error(tiny_set, tmp_path, capsys):
+    """`recon digitize --target-error`: the mesh of the rung that met it, the ladder in
+    the record; `recon bench digitize --target-error`: each choice checked against a
+    finer extraction of the same field."""
+    from eval.bench_digitize import BenchDigitizeConfig, run_bench_digitize
+    from recon.cli import main
+
+    stats = tmp_path / "s.json"
+    assert main(["digitize", str(EXAMPLE / "rgb.png"), "--mask", str(EXAMPLE / "mask.png"), "--camera",
+                 str(EXAMPLE / "camera.json"), "-o", str(tmp_path / "p.ply"), "--target-error", "0.5",
+                 "--max-resolution", "128", "--stats", str(stats)]) == 0
+    rec = json.loads(stats.read_text())["target_error"]
+    assert [s["resolution"] for s in rec["steps"]][0] == 64 and rec["chosen_resolution"] <= 128
+    assert all(s["change_cm"] > 0.5 for s in rec["steps"][1:-1])
+    assert "target error 0.5 cm:" in capsys.readouterr().out
+    cfg = BenchDigitizeConfig(views=tiny_set, output_dir=tmp_path / "bench", image_resolution=128, scans=1,
+                              views_per_scan=2, dense_images=0, target_error_cm=1.0, max_resolution=96,
+                              reference_resolution=128)
+    assert run_bench_digitize(cfg) == 0
+    record = json.loads((tmp_path / "bench" / "bench_digitize.json").read_text())
+    rows = [r["target_error"] for r in record["rows"]]
+    assert all(r["held"] == (r["to_reference_cm"] <= 1.0) and r["reference_resolution"] == 128 for r in rows)
+    summary = record["summary"]["target_error"]
+    assert summary["held_fraction"] == pytest.approx(np.mean([r["held"] for r in rows]))
+    assert sum(summary["chosen_resolutions"].values()) == 2 and record["target_error_cm"] == 1.0
