@@ -4,7 +4,8 @@ Single-image curves (each a list of levels, the clean reference first; see
 :data:`IMAGE_CURVES`), on held-out scans the methods never trained on:
 
 * **the matte**: the GT mask grown or shrunk by a disk of N px, or its boundary moved
-  by smooth random noise of N px amplitude (what a sloppy segmenter does);
+  by smooth random noise of N px RMS (:func:`eval.stress.noisy_mask`; what a sloppy
+  segmenter does);
 * **occlusion**: a flat grey box over N % of the person's pixels, cut from the mask
   too (what a segmenter would see);
 * **input resolution**: the view rendered at 1024 … 128 px;
@@ -40,16 +41,16 @@ import numpy as np
 
 from recon.errors import InputError
 
-from .stress import FORMAT, chart_curves, check_mesh, curve_summary, curves_markdown, point_summary, read_point, write_point
+from .stress import (FORMAT, chart_curves, check_mesh, curve_summary, curves_markdown, noisy_mask, point_summary,
+                     read_point, write_point)
 
-__all__ = ["BenchStressConfig", "IMAGE_CURVES", "run_bench_stress", "perturb_view", "noisy_mask", "occlude",
-           "variant_of"]
+__all__ = ["BenchStressConfig", "IMAGE_CURVES", "run_bench_stress", "perturb_view", "occlude", "variant_of"]
 
 #: Curve -> (unit, levels: the clean reference first, then by severity).
 IMAGE_CURVES: dict[str, tuple[str, tuple]] = {
     "mask-grow": ("px", (0, 2, 4, 8, 16)),
     "mask-shrink": ("px", (0, 2, 4, 8, 16)),
-    "mask-noise": ("px amplitude", (0, 2, 4, 8, 16)),
+    "mask-noise": ("RMS boundary displacement (px)", (0, 2, 4, 8, 16)),
     "occlusion": ("% of the person", (0, 10, 20, 30, 40)),
     "resolution": ("px", (1024, 512, 256, 128)),
     "off-centre": ("% of the width", (0, 10, 20, 30)),
@@ -266,24 +267,6 @@ def render_view(mesh, yaw: float, v: dict, seed: tuple) -> dict:
     return {"rgb": rgb, "mask": out["mask"].astype(bool), "camera": cam, "depth": depth}
 
 
-def noisy_mask(mask: np.ndarray, amplitude_px: float, rng: np.random.Generator) -> np.ndarray:
-    """``mask`` with its boundary moved in and out by smooth noise: the signed distance
-    to the boundary plus a low-pass random field of standard deviation ``amplitude_px``
-    (correlation length about 3 × the amplitude, at least 4 px), thresholded at 0."""
-    import cv2
-    from scipy.ndimage import gaussian_filter
-
-    if amplitude_px <= 0:
-        return mask
-    m = mask.astype(np.uint8)
-    inside = cv2.distanceTransform(m, cv2.DIST_L2, 5)
-    outside = cv2.distanceTransform(1 - m, cv2.DIST_L2, 5)
-    sd = inside - outside
-    noise = gaussian_filter(rng.standard_normal(mask.shape), max(4.0, 3.0 * amplitude_px))
-    noise *= amplitude_px / max(noise.std(), 1e-9)
-    return (sd + noise) > 0
-
-
 def occlude(rgb: np.ndarray, mask: np.ndarray, share: float, rng: np.random.Generator):
     """A flat grey square (centred at a random pixel of the person) grown until it
     covers ``share`` of the person's pixels: ``(rgb, mask, box)``, the box painted into
@@ -317,7 +300,7 @@ def perturb_view(view: dict, op: Optional[str], amount, rng: np.random.Generator
     elif op == "mask-shrink":
         mask = offset_mask(mask, -int(amount))
     elif op == "mask-noise":
-        mask = noisy_mask(mask, float(amount), rng)
+        mask, _ = noisy_mask(mask, float(amount), rng)
     elif op == "occlusion":
         rgb, mask, _ = occlude(rgb, mask, float(amount) / 100, rng)
     elif op == "off-centre":
@@ -477,7 +460,7 @@ def run_bench_stress(cmd: BenchStressConfig) -> int:
     if cmd.video is not None:
         from .stress_video import VideoStressConfig, run_video_stress
 
-        vcfg = VideoStressConfig(video=cmd.video, steps=cmd.video_steps, quick=cmd.quick, seed=cmd.seed,
+        vcfg = VideoStressConfig(clip=cmd.video, steps=cmd.video_steps, quick=cmd.quick, seed=cmd.seed,
                                  **({"curves": tuple(cmd.video_curves)} if cmd.video_curves else {}))
         curves += run_video_stress(vcfg, Path(cmd.output_dir), progress=True)
     record = {"format": FORMAT, "settings": {**cmd.settings(), "methods": list(cmd.methods), "curves": list(cmd.curves),

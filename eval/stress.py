@@ -24,7 +24,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-__all__ = ["BREAK_FACTOR", "FORMAT", "check_mesh", "point_summary", "curve_summary", "break_level",
+__all__ = ["BREAK_FACTOR", "FORMAT", "check_mesh", "noisy_mask", "signed_distance", "mask_boundary", "point_summary", "curve_summary", "break_level",
            "point_path", "read_point", "write_point", "chart_curves", "curves_markdown"]
 
 FORMAT = "recon-bench-stress/1"
@@ -44,6 +44,41 @@ def check_mesh(mesh) -> Optional[str]:
     if not np.isfinite(np.asarray(mesh.vertices)).all():
         return "nan"
     return None
+
+
+#: Smallest correlation length (px) of mask noise, and its share of the image side.
+MASK_NOISE_MIN_PX, MASK_NOISE_SIDE_SHARE = 8.0, 0.05
+
+
+def signed_distance(mask: np.ndarray) -> np.ndarray:
+    """Pixels' signed distance (px) to the mask's boundary: positive inside, the boundary at 0."""
+    from scipy import ndimage
+
+    return np.where(mask, ndimage.distance_transform_edt(mask) - 0.5, 0.5 - ndimage.distance_transform_edt(~mask))
+
+
+def mask_boundary(mask: np.ndarray) -> np.ndarray:
+    """The mask's pixels that touch the outside (4-neighbourhood)."""
+    from scipy import ndimage
+
+    return mask & ~ndimage.binary_erosion(mask, border_value=1)
+
+
+def noisy_mask(mask: np.ndarray, amplitude_px: float, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """``(mask, rms)``: ``mask`` with its boundary moved along its normal by a smooth
+    random displacement, white noise blurred by a Gaussian of ``max(8 px, 5 % of the
+    image side)`` and scaled so that its RMS over the boundary pixels is
+    ``amplitude_px`` (``mask = sd + d > 0``, ``sd`` the signed pixel distance), and
+    that RMS. An amplitude of 0 or an empty mask returns the mask as it is."""
+    from scipy import ndimage
+
+    edge = mask_boundary(mask)
+    if amplitude_px <= 0 or not edge.any():
+        return mask, 0.0
+    scale = max(MASK_NOISE_MIN_PX, MASK_NOISE_SIDE_SHARE * max(mask.shape))
+    d = ndimage.gaussian_filter(rng.standard_normal(mask.shape), scale, mode="wrap")
+    d *= amplitude_px / float(np.sqrt(np.mean(d[edge] ** 2)))
+    return signed_distance(mask) + d > 0, float(np.sqrt(np.mean(d[edge] ** 2)))
 
 
 def point_summary(curve: str, method: str, level: Any, label: str, items: Sequence[dict]) -> dict:

@@ -90,10 +90,21 @@ class VideoReconstructor:
                              f"has no appearance latent")
         return trained.index(frame)
 
+    def _latent(self, video, frame: int, latent_frame: int | None) -> tuple[int, int | None]:
+        """``(latent index, cache key)``: a trained frame's own latent, its voxel sites
+        kept; or, for a frame the model has not seen (a novel pose), trained frame
+        ``latent_frame``'s latent over that frame's body, whose sites are not kept."""
+        if latent_frame is None:
+            index = self.frame_index(video, frame)
+            return index, index
+        return self.frame_index(video, latent_frame), None
+
     @torch.no_grad()
-    def field(self, video, frame: int, level: float | None = None) -> MethodField:
+    def field(self, video, frame: int, level: float | None = None, *, latent_frame: int | None = None) -> MethodField:
         """Frame ``frame`` of ``video`` (a :class:`recon.video_set.VideoSet`) as a density
-        field in world metres, with vertex colours seen from the training cameras."""
+        field in world metres, with vertex colours seen from the training cameras.
+        ``latent_frame``: mesh ``frame``'s body with that trained frame's appearance
+        latent (Neural Body's novel-pose protocol; ``frame`` need not be trained)."""
         level = self.level if level is None else float(level)
         if self.is_sdf:
             if not abs(level) < self.band_m:
@@ -103,12 +114,12 @@ class VideoReconstructor:
             raise InputError(f"level: expected a positive density level, got {level} (calibrate the model first: "
                              f"recon video calibrate)")
         t0 = time.perf_counter()
-        index = self.frame_index(video, frame)
+        index, key = self._latent(video, frame, latent_frame)
         verts = torch.from_numpy(video.vertices(frame))
         Rh, Th = (torch.from_numpy(a.astype(np.float32)) for a in video.pose(frame))
         R = rotation_matrix(Rh)
         body = (verts - Th) @ R
-        volumes = self.model.encode(body, index)
+        volumes = self.model.encode(body, key)
         region = self.region(video, frame, body)
         reach = max(self.band_m, self.box_margin_m)
         lo, hi = verts.numpy().min(0) - reach, verts.numpy().max(0) + reach
@@ -134,22 +145,24 @@ class VideoReconstructor:
                            seconds={"encode": time.perf_counter() - t0})
 
     @torch.no_grad()
-    def render(self, video, frame: int, view: int, *, samples: int = 64, chunk: int = 4096) -> dict:
+    def render(self, video, frame: int, view: int, *, samples: int = 64, chunk: int = 4096,
+               latent_frame: int | None = None) -> dict:
         """Render frame ``frame`` into camera ``view`` (any camera of ``video``, held out or
         not): ``rgb`` (H, W, 3) float32 over black, ``opacity`` (H, W), ``box`` (the pixel
-        box (u0, v0, u1, v1) of the body's projected box; rays outside it see nothing)."""
+        box (u0, v0, u1, v1) of the body's projected box; rays outside it see nothing).
+        ``latent_frame`` as in :meth:`field`."""
         from .data import body_box, camera_rays
         from .render import composite, ray_box, sample_depths
 
         if not 0 <= view < len(video.cameras):
             raise InputError(f"view: expected a camera index in 0..{len(video.cameras) - 1}, got {view}")
-        index = self.frame_index(video, frame)
+        index, key = self._latent(video, frame, latent_frame)
         cam = video.cameras[view]
         verts = video.vertices(frame)
         Rh, Th = (torch.from_numpy(a.astype(np.float32)) for a in video.pose(frame))
         R = rotation_matrix(Rh)
         body = (torch.from_numpy(verts) - Th) @ R
-        volumes = self.model.encode(body, index)
+        volumes = self.model.encode(body, key)
         region = self.region(video, frame, body)
         lo, hi = body_box(verts, self.box_margin_m)
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])

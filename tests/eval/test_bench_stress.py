@@ -26,15 +26,16 @@ def _disk(n=256, r=70.0):
 
 
 def test_noisy_mask_moves_the_boundary_by_about_its_amplitude():
-    from eval.bench_stress import noisy_mask
+    from eval.stress import noisy_mask
 
     disk = _disk()
     perimeter = 2 * np.pi * 70.0
-    assert noisy_mask(disk, 0, np.random.default_rng(0)) is disk
+    assert noisy_mask(disk, 0, np.random.default_rng(0))[0] is disk
     for amp in (2.0, 8.0):
-        m = noisy_mask(disk, amp, np.random.default_rng(1))
+        m, rms = noisy_mask(disk, amp, np.random.default_rng(1))
+        assert rms == pytest.approx(amp)
         moved = (m ^ disk).sum() / perimeter  # mean |displacement| along the boundary, px
-        # a Gaussian displacement of std A moves the boundary by A * sqrt(2 / pi) ~ 0.8 A on average
+        # a Gaussian displacement of RMS A moves the boundary by A * sqrt(2 / pi) ~ 0.8 A on average
         assert 0.5 * amp < moved < 1.1 * amp, (amp, moved)
 
 

@@ -247,3 +247,27 @@ def test_the_step_benchmark_times_configs_and_regions_side_by_side(tiny_video, t
         assert r["seconds_per_step"] >= max(r["forward_s"], r["backward_s"], r["optimizer_s"]) > 0
         assert set(r["forward_stages_s"]) == {"region test", "sparse CNN", "feature lookup", "MLPs", "compositing"}
     assert main(["bench", "video-step", str(tiny_video), "--regions", "sphere", "--output-dir", str(out)]) == 2
+
+
+def test_a_frame_can_be_posed_with_another_trained_frames_latent(tiny_video, tiny_run):
+    """Neural Body's novel-pose protocol: ``latent_frame`` gives a frame's body another
+    trained frame's appearance latent. The density is the codes' alone (the same field,
+    its voxel sites only not kept); the colours change with the latent; an untrained
+    latent is refused."""
+    from neuralbody import load
+    from recon.errors import InputError
+    from recon.video_set import read_trained_video
+
+    run, _ = tiny_run
+    rec = load(run / "model.safetensors")
+    video = read_trained_video(rec.info)
+    own = rec.field(video, 1, 5.0).field
+    points = torch.from_numpy(np.random.default_rng(0).uniform(own.bounds.lo, own.bounds.hi, (2000, 3)).astype(np.float32))
+    for latent in (1, 0):
+        torch.testing.assert_close(rec.field(video, 1, 5.0, latent_frame=latent).field(points), own(points))
+    plain, other = rec.render(video, 1, 0, samples=8), rec.render(video, 1, 0, samples=8, latent_frame=0)
+    np.testing.assert_array_equal(other["opacity"], plain["opacity"])
+    assert np.abs(other["rgb"] - plain["rgb"]).max() > 1e-3
+    np.testing.assert_array_equal(rec.render(video, 1, 0, samples=8, latent_frame=1)["rgb"], plain["rgb"])
+    with pytest.raises(InputError, match="a frame it has not seen has no appearance latent"):
+        rec.field(video, 1, 5.0, latent_frame=7)
