@@ -463,9 +463,14 @@ def run_bench_stress(cmd: BenchStressConfig) -> int:
         vcfg = VideoStressConfig(clip=cmd.video, steps=cmd.video_steps, quick=cmd.quick, seed=cmd.seed,
                                  **({"curves": tuple(cmd.video_curves)} if cmd.video_curves else {}))
         curves += run_video_stress(vcfg, Path(cmd.output_dir), progress=True)
-    record = {"format": FORMAT, "settings": {**cmd.settings(), "methods": list(cmd.methods), "curves": list(cmd.curves),
+    rows = [{"curve": c["curve"], "method": c["method"], "level": pt["label"], "items": pt["items"],
+             "failed": sum(pt["failures"].values()), "chamfer_cm": pt.get("chamfer_cm"), "p2s_cm": pt.get("p2s_cm"),
+             "normal": pt.get("normal"), "fscore_1cm": pt.get("fscore_1cm"), "psnr_db": pt.get("psnr_db"),
+             "seconds_median": pt.get("seconds_median"), "breaks_here": pt["level"] == c["breaks_at"]}
+            for c in curves for pt in c["points"]]
+    record = {"benchmark": "recon bench stress", "format": FORMAT, "settings": {**cmd.settings(), "methods": list(cmd.methods), "curves": list(cmd.curves),
                                              "video": None if cmd.video is None else str(cmd.video)},
-              "quick": cmd.quick, "seconds": time.perf_counter() - t0, "curves": curves}
+              "quick": cmd.quick, "seconds": time.perf_counter() - t0, "curves": curves, "rows": rows}
     write_json(record, json_path, force=True)
     chart_curves(curves, png_path, "recon bench stress: Chamfer against each degradation (dashed: 2x the reference)")
     md_path.write_text(curves_markdown(curves))

@@ -128,6 +128,10 @@ def test_a_quick_stress_run_measures_every_curve_and_resumes(heldout_scan, tmp_p
     assert main(args + ["--seed", "1", "--curves", "occlusion"]) == 0
     changed = out / "points" / "occlusion" / "pifu" / "40.json"
     assert changed.stat().st_mtime_ns != points[changed]
+    # the record reads in recon report: a row a point, the chart beside it
+    assert main(["report", str(out), "-o", str(tmp_path / "report.html")]) == 0
+    page = (tmp_path / "report.html").read_text()
+    assert "recon bench stress" in page and "occlusion" in page and "bench_stress.png" in page
 
 
 def test_refusals_name_the_input(heldout_scan, tmp_path, capsys):
