@@ -104,6 +104,9 @@ class BenchStressConfig:
         for c in self.checkpoints:
             if "=" not in c:
                 raise InputError(f"checkpoints: expected METHOD=PATH, got {c!r}")
+        if self.video is not None and not (Path(self.video) / "annots.npy").is_file():  # before hours of image curves
+            raise InputError(f"video {self.video}: expected a clip of recon synth video (annots.npy, images, masks, "
+                             "vertices/, params/, scans/)")
         if self.methods == ("none",) and self.video is None:
             raise InputError("methods none: expected --video CLIP (nothing would be measured)")
         from recon.methods import METHODS

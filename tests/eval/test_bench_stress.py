@@ -142,6 +142,8 @@ def test_refusals_name_the_input(heldout_scan, tmp_path, capsys):
     assert "not a single-image method" in capsys.readouterr().err
     assert main(base + ["--methods", "none"]) != 0
     assert "expected --video CLIP" in capsys.readouterr().err
+    assert main(base + ["--video", str(tmp_path)]) != 0
+    assert "expected a clip of recon synth video" in capsys.readouterr().err
     assert main(["bench", "stress", "--scans", str(tmp_path / "nope"), "--output-dir", str(tmp_path / "y")]) != 0
     assert "no such folder" in capsys.readouterr().err
     assert main(base + ["--subjects", "3", "--no-quick", "--curves", "mask-grow"]) != 0
