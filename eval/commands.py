@@ -299,7 +299,7 @@ class BenchAtlasCommand(BenchAtlasConfig):
 
 @dataclass
 class BenchStressCommand(BenchStressConfig):
-    """How each method degrades where methods fail: curves and where each breaks."""
+    """How each method degrades (masks, occlusion, framing, camera, pose, clothes, video noise): where each breaks."""
 
     def main(self) -> int:
         from .bench_stress import run_bench_stress

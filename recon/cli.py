@@ -72,9 +72,7 @@ GROUPS: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
                   "Every method and setting on the same held-out views: accuracy against seconds and memory, Pareto "
                   "fronts."),
         "stress": ("eval.commands:BenchStressCommand",
-                   "How each method degrades where methods fail (matte, occlusion, resolution, framing, camera, "
-                   "unseen poses, loose clothes; video: views, pose, mask and camera noise, frames): curves, where "
-                   "each breaks (JSON + PNG + Markdown)."),
+                   "How each method degrades (masks, occlusion, framing, camera, pose, clothes, video noise): where each breaks."),
         "extract": ("eval.commands:BenchExtractCommand",
                     "Benchmark adaptive vs dense extraction on a posed anny body (JSON + PNG chart)."),
         "extract-repeat": ("eval.commands:BenchExtractRepeatCommand",
