@@ -121,15 +121,20 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
     return front
 
 
-def _run(words: list[str], threads: int, log: Path) -> None:
+def _run(words: list[str], threads: int, log: Path) -> float:
+    """Run ``recon WORDS`` in a child process with ``threads`` CPU threads; its peak
+    resident memory (MB)."""
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     with open(log, "w") as out:
-        rc = subprocess.run([sys.executable, "-m", "recon.cli", *words], env=env, stdout=out,
-                            stderr=subprocess.STDOUT).returncode
+        child = subprocess.Popen([sys.executable, "-m", "recon.cli", *words], env=env, stdout=out,
+                                 stderr=subprocess.STDOUT)
+        _, status, usage = os.wait4(child.pid, 0)  # this child's own rusage, not all children's
+        child.returncode = rc = os.waitstatus_to_exitcode(status)
     if rc != 0:
         tail = log.read_text(errors="replace").strip().splitlines()[-3:]
         raise InputError(f"atlas run `recon {' '.join(words[:2])} ...` failed (exit {rc}; log {log}): "
                          + " | ".join(tail))
+    return usage.ru_maxrss / 1024.0  # Linux: kilobytes
 
 
 def _same_run(record_path: Path, cfg: BenchAtlasConfig) -> bool:
@@ -167,18 +172,69 @@ def digitize_points(record: dict, method: str, resolution: int, threads: int, pa
     return out
 
 
-def _video_point(record: dict, label: str, resolution: int, path: str, seconds: float) -> dict:
-    s = record.get("summary", {})
-    m = s.get("method", {})
-    return {"method": f"video: {label}", "kind": "video", "resolution": resolution, "mode": "adaptive", "threads": None,
-            "images": len(record.get("rows", [])), "chamfer_cm": m.get("chamfer_cm"), "p2s_cm": m.get("p2s_cm"),
-            "normal": m.get("normal"), "fscore_1cm": None, "psnr": s.get("held_out_psnr"),
-            "evaluations_median": None, "far_evaluation_fraction": None,
-            "seconds_median": seconds, "seconds_mean": seconds, "peak_rss_mb": None, "record": path}
+def _video_point(record: dict, label: str, resolution: int, path: str, psnr: Optional[float],
+                 peak_rss_mb: Optional[float], mesh: str = "method") -> dict:
+    """One point of a ``recon bench video`` record: the mesh ``mesh`` (the method's, or a
+    baseline's) over the scored frames; ``psnr`` from the run that rendered the held-out
+    cameras (it does not depend on the extraction resolution)."""
+    rows = [r["meshes"][mesh] for r in record.get("rows", []) if mesh in r.get("meshes", {})]
+
+    def mean(get):
+        vals = [get(r) for r in rows]
+        vals = [v for v in vals if isinstance(v, (int, float)) and math.isfinite(v)]
+        return float(np.mean(vals)) if vals else None
+
+    def median(key):
+        vals = [r.get(key) for r in rows]
+        return float(np.median(vals)) if vals and all(isinstance(v, (int, float)) for v in vals) else None
+
+    return {"method": f"video: {label}", "kind": "video", "resolution": resolution, "mode": "adaptive",
+            "threads": None, "images": len(rows), "chamfer_cm": mean(lambda r: r.get("chamfer_cm")),
+            "p2s_cm": mean(lambda r: r.get("p2s_cm")), "normal": mean(lambda r: r.get("normal")),
+            "fscore_1cm": mean(lambda r: (r.get("fscore") or {}).get("1.0")), "psnr": psnr,
+            "evaluations_median": median("evaluations"), "far_evaluation_fraction": mean(
+                lambda r: r.get("far_evaluation_fraction")),
+            "seconds_median": median("seconds"), "seconds_mean": mean(lambda r: r.get("seconds")),
+            "peak_rss_mb": peak_rss_mb, "record": path}
+
+
+def _video_points(cfg: "BenchAtlasConfig", runs: Path) -> list[dict]:
+    """Each video model: one scoring run (held-out PSNR; the first model's also scores
+    the visual hulls) and one mesh-only run per resolution (seconds and memory of the
+    meshing alone)."""
+    points: list[dict] = []
+    frames = [str(f) for f in cfg.video_frames]
+    threads = cfg.threads[-1]
+    for k, model in enumerate(cfg.video_models):
+        label = Path(model).parent.name or Path(model).stem
+        scores = runs / f"video_{label}_scores"
+        if cfg.force or not (scores / "bench_video.json").is_file():
+            scores.mkdir(parents=True, exist_ok=True)
+            _run(["bench", "video", str(model), "--resolution", str(min(cfg.resolutions)), "--frames", *frames,
+                  "--hull-voxel-m", str(cfg.video_hull_voxel_m), "--output-dir", str(scores), "--force",
+                  *([] if k == 0 else ["--no-baselines"])], threads, scores / "log.txt")
+        scored = json.loads((scores / "bench_video.json").read_text())
+        psnr = scored.get("summary", {}).get("held_out_psnr")
+        if k == 0:
+            hulls = [m for m in (scored.get("rows") or [{}])[0].get("meshes", {}) if m.startswith("visual hull")]
+            for m in hulls:
+                point = _video_point(scored, m, 0, str(scores / "bench_video.json"), None, None, mesh=m)
+                points.append({**point, "resolution": None, "setting": f"{cfg.video_hull_voxel_m * 1000:g} mm grid"})
+        for res in cfg.resolutions:
+            out = runs / f"video_{label}_r{res}"
+            record_path, memory_path = out / "bench_video.json", out / "peak_memory.json"
+            if cfg.force or not (record_path.is_file() and memory_path.is_file()):
+                out.mkdir(parents=True, exist_ok=True)
+                peak = _run(["bench", "video", str(model), "--resolution", str(res), "--frames", *frames,
+                             "--no-baselines", "--no-renders", "--far-voxels", str(cfg.far_voxels),
+                             "--output-dir", str(out), "--force"], threads, out / "log.txt")
+                memory_path.write_text(json.dumps({"peak_rss_mb": peak}))
+            peak = json.loads(memory_path.read_text())["peak_rss_mb"]
+            points.append(_video_point(json.loads(record_path.read_text()), label, res, str(record_path), psnr, peak))
+    return points
 
 
 def run_bench_atlas(cmd: BenchAtlasConfig) -> int:
-    import time
 
     from recon.io import check_output_files, prepare_output_folder, write_json
 
@@ -213,23 +269,7 @@ def run_bench_atlas(cmd: BenchAtlasConfig) -> int:
             _run(words, threads, out / "log.txt")
         record = json.loads(record_path.read_text())
         points += digitize_points(record, method, res, threads, str(record_path))
-    for model in cfg.video_models:
-        label = Path(model).parent.name or Path(model).stem
-        for res in cfg.resolutions:
-            out = runs / f"video_{label}_r{res}"
-            record_path = out / "bench_video.json"
-            seconds_path = out / "seconds.json"
-            if cfg.force or not record_path.is_file():
-                out.mkdir(parents=True, exist_ok=True)
-                t0 = time.perf_counter()
-                _run(["bench", "video", str(model), "--resolution", str(res), "--frames",
-                      *map(str, cfg.video_frames), "--hull-voxel-m", str(cfg.video_hull_voxel_m),
-                      "--output-dir", str(out), "--force"], cfg.threads[-1],
-                     out / "log.txt")
-                seconds_path.write_text(json.dumps({"seconds_per_frame": (time.perf_counter() - t0)
-                                                    / max(1, len(cfg.video_frames))}))
-            seconds = json.loads(seconds_path.read_text())["seconds_per_frame"] if seconds_path.is_file() else None
-            points.append(_video_point(json.loads(record_path.read_text()), label, res, str(record_path), seconds))
+    points += _video_points(cfg, runs)
     fronts: dict[str, list[int]] = {}
     for method in sorted({p["method"] for p in points}):
         idx = [i for i, p in enumerate(points) if p["method"] == method
@@ -262,6 +302,8 @@ def _machine() -> dict:
 
 
 def _label(p: dict) -> str:
+    if p.get("setting"):
+        return p["setting"]
     t = f" t{p['threads']}" if p.get("threads") else ""
     return f"{p['resolution']}³ {p['mode']}{t}"
 
@@ -295,27 +337,31 @@ def _chart(points: list[dict], fronts: dict[str, list[int]], path: Path) -> None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.5, 5), dpi=110)
-    for k, method in enumerate(sorted(fronts)):
-        color = f"C{k}"
-        for p in (p for p in points if p["method"] == method and p["chamfer_cm"] is not None
-                  and p["seconds_median"] is not None):
-            marker = "o" if p["mode"] == "adaptive" else "s"
-            ax.scatter(p["seconds_median"], p["chamfer_cm"], c=color, marker=marker,
-                       alpha=1.0 if p["pareto"] else 0.45, s=28)
-            if p["pareto"]:
-                ax.annotate(_label(p), (p["seconds_median"], p["chamfer_cm"]), fontsize=7,
-                            xytext=(3, 3), textcoords="offset points")
-        f = fronts[method]
-        if f:
-            ax.plot([points[i]["seconds_median"] for i in f], [points[i]["chamfer_cm"] for i in f], "-", c=color,
-                    label=method, lw=1.2)
-    ax.set_xscale("log")
-    ax.set_xlabel("seconds per image (median; log)")
-    ax.set_ylabel("Chamfer (cm, mean)")
-    ax.set_title("speed against accuracy (o adaptive, □ dense; lines: Pareto fronts)", fontsize=9)
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    kinds = [k for k in ("image", "video") if any(p["kind"] == k for p in points)]
+    fig, axes = plt.subplots(1, len(kinds), figsize=(7.5 * len(kinds), 5), dpi=110, squeeze=False)
+    for ax, kind in zip(axes[0], kinds):
+        methods = sorted(m for m in fronts if any(p["method"] == m and p["kind"] == kind for p in points))
+        for k, method in enumerate(methods):
+            color = f"C{k % 10}"
+            for p in (p for p in points if p["method"] == method and p["chamfer_cm"] is not None
+                      and p["seconds_median"] is not None):
+                marker = "o" if p["mode"] == "adaptive" else "s"
+                ax.scatter(p["seconds_median"], p["chamfer_cm"], c=color, marker=marker,
+                           alpha=1.0 if p["pareto"] else 0.45, s=28)
+                if p["pareto"]:
+                    ax.annotate(_label(p), (p["seconds_median"], p["chamfer_cm"]), fontsize=7,
+                                xytext=(3, 3), textcoords="offset points")
+            f = fronts[method]
+            if f:
+                ax.plot([points[i]["seconds_median"] for i in f], [points[i]["chamfer_cm"] for i in f], "-",
+                        c=color, label=method, lw=1.2)
+        ax.set_xscale("log")
+        ax.set_xlabel("seconds per " + ("image" if kind == "image" else "frame") + " (median; log)")
+        ax.set_ylabel("Chamfer (cm, mean)")
+        ax.set_title(("single image" if kind == "image" else "video (meshing one trained frame)")
+                     + ": o adaptive, □ dense; lines: Pareto fronts", fontsize=9)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

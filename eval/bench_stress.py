@@ -86,6 +86,9 @@ class BenchStressConfig:
                                                                   "video curves (eval.stress_video)"})
     video_steps: int = field(default=1500, metadata={"help": "training steps of each video point"})
     video_curves: tuple[str, ...] = field(default=(), metadata={"help": "video curves (default: all of them)"})
+    video_threads: int = field(default=2, metadata={"help": "torch CPU threads of each video point's training (two "
+                                                            "runs with disjoint --video-curves side by side at 1 "
+                                                            "thread each share one output folder)"})
     quick: bool = field(default=False, metadata={"help": "a CI-sized check: 1 subject, 1 view, the reference and the "
                                                          "most severe level of each curve, 64³, tiny scans"})
     device: str = field(default="cpu", metadata={"help": "where the networks run (auto, cpu, cuda)"})
@@ -464,6 +467,7 @@ def run_bench_stress(cmd: BenchStressConfig) -> int:
         from .stress_video import VideoStressConfig, run_video_stress
 
         vcfg = VideoStressConfig(clip=cmd.video, steps=cmd.video_steps, quick=cmd.quick, seed=cmd.seed,
+                                 threads=cmd.video_threads,
                                  **({"curves": tuple(cmd.video_curves)} if cmd.video_curves else {}))
         curves += run_video_stress(vcfg, Path(cmd.output_dir), progress=True)
     rows = [{"curve": c["curve"], "method": c["method"], "level": pt["label"], "items": pt["items"],

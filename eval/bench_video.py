@@ -72,6 +72,11 @@ class BenchVideoConfig:
         default=(), metadata={"help": "cameras to render and score (default: every held-out one); fixed ones "
                                       "compare models trained on other cameras"})
     samples: int = field(default=64, metadata={"help": "samples per ray when rendering held-out cameras"})
+    baselines: bool = field(default=True, metadata={"help": "also score the naked body and the visual hulls"})
+    renders: bool = field(default=True, metadata={"help": "render the held-out cameras for PSNR (they do not depend "
+                                                          "on --resolution: leave them out of a resolution sweep)"})
+    far_voxels: float = field(default=2.0, metadata={"help": "record the share of the method's field evaluations "
+                                                             "farther than this many voxels from its mesh"})
     output_dir: Path = field(default=Path("out/bench_video"), metadata={"help": "folder for bench_video.json"})
     force: bool = field(default=False, metadata={"help": "overwrite existing outputs"})
     workers: int = field(default=1, metadata={"help": "frames scored at once (each worker loads the model)"})
@@ -107,13 +112,16 @@ def bench_video_frame(cmd: BenchVideoConfig, f: int, held_out: list[int]) -> dic
     lo, hi = verts.min(0) - 0.15, verts.max(0) + 0.15
     meshes, seconds = {}, {}
     t0 = time.perf_counter()
-    meshes["method"] = field_to_mesh(rec.field(video, f), ExtractConfig(resolution=cmd.resolution, progress=False),
-                                     post, colors=False).mesh
+    result = field_to_mesh(rec.field(video, f), ExtractConfig(resolution=cmd.resolution, progress=False,
+                                                              far_voxels=cmd.far_voxels), post, colors=False)
+    meshes["method"] = result.mesh
     seconds["method"] = time.perf_counter() - t0
-    meshes["naked body"] = naked_body_mesh(verts)
+    hulls = ((f"visual hull ({len(train_views)} views)", train_views),
+             (f"visual hull ({len(video.cameras)} views)", list(range(len(video.cameras))))) if cmd.baselines else ()
+    if cmd.baselines:
+        meshes["naked body"] = naked_body_mesh(verts)
     resolution = int(np.ceil((hi - lo).max() / cmd.hull_voxel_m)) + 1
-    for name, views in ((f"visual hull ({len(train_views)} views)", train_views),
-                        (f"visual hull ({len(video.cameras)} views)", list(range(len(video.cameras))))):
+    for name, views in hulls:
         t0 = time.perf_counter()
         hull = VisualHullField([video.cameras[v] for v in views], [video.mask(f, v) for v in views],
                                Bounds(tuple(lo), tuple(hi)))
@@ -125,8 +133,10 @@ def bench_video_frame(cmd: BenchVideoConfig, f: int, held_out: list[int]) -> dic
         m = evaluate_meshes(mesh, gt, EvalConfig())
         row["meshes"][name] = {"chamfer_cm": m.chamfer_cm, "p2s_cm": m.p2s_cm, "normal": m.normal,
                                "fscore": {str(t): v for t, v in m.fscore.items()}, "seconds": seconds.get(name)}
+    row["meshes"]["method"]["evaluations"] = result.record["extraction"]["evaluations"]
+    row["meshes"]["method"]["far_evaluation_fraction"] = result.record["extraction"].get("far_evaluation_fraction")
     row["held_out_views"] = []
-    for v in held_out:
+    for v in held_out if cmd.renders else ():
         r = rec.render(video, f, v, samples=cmd.samples)
         truth = video.image(f, v) * video.mask(f, v)[..., None]
         row["held_out_views"].append({"view": v, **image_scores(r["rgb"], truth, r["box"])})
@@ -140,6 +150,8 @@ def run_bench_video(cmd: BenchVideoConfig) -> int:
 
     if not cmd.hull_voxel_m > 0:
         raise InputError(f"hull_voxel_m: expected a positive spacing in metres, got {cmd.hull_voxel_m}")
+    if not (isinstance(cmd.far_voxels, (int, float)) and cmd.far_voxels > 0):
+        raise InputError(f"far_voxels: expected a positive number of voxels, got {cmd.far_voxels!r}")
     [json_path] = check_output_files(cmd.output_dir, ["bench_video.json"], force=cmd.force)
     if not isinstance(cmd.workers, int) or cmd.workers < 1:
         raise InputError(f"workers: expected at least 1, got {cmd.workers!r}")
@@ -171,7 +183,7 @@ def run_bench_video(cmd: BenchVideoConfig) -> int:
     psnr = [v["psnr_image"] for r in rows for v in r["held_out_views"]]
     record = {"benchmark": "recon bench video", "metrics_definition": DEFINITION_VERSION,
               "checkpoint": str(cmd.checkpoint), "video": str(root), "train_views": train_views,
-              "held_out_views": held_out, "hull_voxel_m": cmd.hull_voxel_m, "resolution": cmd.resolution,
+              "held_out_views": held_out if cmd.renders else [], "hull_voxel_m": cmd.hull_voxel_m, "resolution": cmd.resolution,
               "summary": {**summary, "held_out_psnr": statistics.mean(psnr) if psnr else None}, "rows": rows}
     prepare_output_folder(cmd.output_dir)
     write_json(record, json_path, force=cmd.force)

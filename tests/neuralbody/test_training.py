@@ -98,9 +98,17 @@ def test_the_calibrated_model_meshes_a_frame_in_the_world_through_the_pipeline(t
     assert main(["bench", "atlas", "--methods", "none", "--video-models", str(tmp_path / "cal.safetensors"),
                  "--resolutions", "32", "--video-frames", "0", "--video-hull-voxel-m", "0.03",
                  "--output-dir", str(tmp_path / "atlas")]) == 0
-    (point,) = json.loads((tmp_path / "atlas" / "atlas.json").read_text())["rows"]
+    hull, point = json.loads((tmp_path / "atlas" / "atlas.json").read_text())["rows"]
     assert point["kind"] == "video" and point["resolution"] == 32 and point["pareto"] is True
     assert point["chamfer_cm"] == pytest.approx(bench["summary"]["method"]["chamfer_cm"], rel=0.05)
+    assert point["peak_rss_mb"] > 100 and 0 < point["seconds_median"] and 0 <= point["far_evaluation_fraction"] <= 1
+    # its seconds are the meshing's own, from a run without baselines or renders; the hull is a point of its own
+    (run32,) = (tmp_path / "atlas" / "runs").glob("video_*_r32")
+    meshed = json.loads((run32 / "bench_video.json").read_text())
+    assert list(meshed["rows"][0]["meshes"]) == ["method"] and meshed["rows"][0]["held_out_views"] == []
+    assert point["seconds_median"] == meshed["rows"][0]["meshes"]["method"]["seconds"]
+    assert hull["method"] == "video: visual hull (4 views)" and hull["setting"] == "30 mm grid"
+    assert hull["chamfer_cm"] == pytest.approx(meshes["visual hull (4 views)"]["chamfer_cm"], rel=0.05)
     # two frames on two workers: the rows of one after the other, in frame order
     for name, workers in (("b1", "1"), ("b2", "2")):
         assert main(["bench", "video", str(tmp_path / "cal.safetensors"), "--frames", "1", "0", "--resolution", "32",
