@@ -195,7 +195,8 @@ def _video_point(record: dict, label: str, resolution: int, path: str, psnr: Opt
             "evaluations_median": median("evaluations"), "far_evaluation_fraction": mean(
                 lambda r: r.get("far_evaluation_fraction")),
             "seconds_median": median("seconds"), "seconds_mean": mean(lambda r: r.get("seconds")),
-            "peak_rss_mb": peak_rss_mb, "record": path}
+            "peak_rss_mb": peak_rss_mb, "training": record.get("model") if mesh == "method" else None,
+            "record": path}
 
 
 def _video_points(cfg: "BenchAtlasConfig", runs: Path) -> list[dict]:
@@ -320,11 +321,22 @@ def _pct(v) -> str:
     return "–" if v is None else f"{100 * v:.0f} %"
 
 
+def _training(p: dict) -> str:
+    """A video model's training: config, steps, minutes (what its budget was)."""
+    t = p.get("training") or {}
+    if not t:
+        return "–"
+    minutes = "" if t.get("train_seconds") is None else f", {t['train_seconds'] / 60:.1f} min"
+    return f"{t.get('config') or '?'}, {t.get('step')} steps{minutes}"
+
+
 def _markdown(points: list[dict]) -> str:
-    lines = ["| method | setting | images | Chamfer (cm) | P2S (cm) | Normal | F@1 cm | PSNR | s / image (median) "
-             "| peak MB | evaluations | far | Pareto |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| method | setting | training | images | Chamfer (cm) | P2S (cm) | Normal | F@1 cm | PSNR "
+             "| s / image (median) | peak MB | evaluations | far | Pareto |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in points:
-        lines.append(f"| {p['method']} | {_label(p)} | {p['images']} | {_fmt(p['chamfer_cm'])} | {_fmt(p['p2s_cm'])} "
+        lines.append(f"| {p['method']} | {_label(p)} | {_training(p)} | {p['images']} | {_fmt(p['chamfer_cm'])} "
+                     f"| {_fmt(p['p2s_cm'])} "
                      f"| {_fmt(p['normal'], 3)} | {_fmt(p['fscore_1cm'], 3)} | {_fmt(p.get('psnr'))} "
                      f"| {_fmt(p['seconds_median'])} | {_fmt(p['peak_rss_mb'], 0)} | {_count(p['evaluations_median'])} "
                      f"| {_pct(p['far_evaluation_fraction'])} | {'●' if p['pareto'] else ''} |")

@@ -182,7 +182,10 @@ def run_bench_video(cmd: BenchVideoConfig) -> int:
                       "p2s_cm": statistics.mean(r["meshes"][name]["p2s_cm"] for r in rows)} for name in names}
     psnr = [v["psnr_image"] for r in rows for v in r["held_out_views"]]
     record = {"benchmark": "recon bench video", "metrics_definition": DEFINITION_VERSION,
-              "checkpoint": str(cmd.checkpoint), "video": str(root), "train_views": train_views,
+              "checkpoint": str(cmd.checkpoint),
+              "model": {"config": getattr(getattr(rec.model, "cfg", None), "name", None), "step": rec.info.get("step"),
+                        "train_seconds": rec.info.get("train_seconds")},
+              "video": str(root), "train_views": train_views,
               "held_out_views": held_out if cmd.renders else [], "hull_voxel_m": cmd.hull_voxel_m, "resolution": cmd.resolution,
               "summary": {**summary, "held_out_psnr": statistics.mean(psnr) if psnr else None}, "rows": rows}
     prepare_output_folder(cmd.output_dir)

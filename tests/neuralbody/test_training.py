@@ -108,6 +108,8 @@ def test_the_calibrated_model_meshes_a_frame_in_the_world_through_the_pipeline(t
     assert list(meshed["rows"][0]["meshes"]) == ["method"] and meshed["rows"][0]["held_out_views"] == []
     assert point["seconds_median"] == meshed["rows"][0]["meshes"]["method"]["seconds"]
     assert hull["method"] == "video: visual hull (4 views)" and hull["setting"] == "30 mm grid"
+    assert point["training"]["step"] == 40 and point["training"]["train_seconds"] > 0
+    assert ", 40 steps, " in (tmp_path / "atlas" / "atlas.md").read_text()
     assert hull["chamfer_cm"] == pytest.approx(meshes["visual hull (4 views)"]["chamfer_cm"], rel=0.05)
     # two frames on two workers: the rows of one after the other, in frame order
     for name, workers in (("b1", "1"), ("b2", "2")):
