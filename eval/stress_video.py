@@ -635,9 +635,12 @@ def _settings(cfg: VideoStressConfig, clip: _Clip, frames: list[int], view: Opti
     from .metrics import DEFINITION_VERSION
 
     synth = clip.root / "synth.json"
+    record = json.loads(synth.read_text(encoding="utf-8")) if synth.is_file() else None
     settings = {
-        "format": FORMAT, "protocol": PROTOCOL, "method": METHOD, "clip": str(clip.root.resolve()),
-        "clip_record": json.loads(synth.read_text(encoding="utf-8")) if synth.is_file() else None,
+        # a synthetic clip is its synthesis record (deterministic: the same clip in any
+        # checkout); any other clip is its folder
+        "format": FORMAT, "protocol": PROTOCOL, "method": METHOD,
+        "clip": None if record is not None else str(clip.root.resolve()), "clip_record": record,
         "seed": cfg.seed,
         "train": {"steps": cfg.steps, "config": cfg.config, "rays_per_step": cfg.rays_per_step,
                   "samples_per_ray": cfg.samples_per_ray, "lr": cfg.lr, "edge_px": cfg.edge_px},

@@ -3,8 +3,10 @@ changes, by how much, what the trainer then reads, what stays a link), a tiny qu
 of two curves (points in order, failures counted, resumed without retraining, a changed
 setting recomputed) and the refusals."""
 
+import dataclasses
 import json
 import os
+import shutil
 from types import SimpleNamespace
 
 import numpy as np
@@ -290,6 +292,11 @@ def test_a_quick_run_resumes_its_points_and_recomputes_a_changed_setting(clip, t
     again = sv.run_video_stress(cfg, root, progress=False)
     assert len(calls) == 3 and again == json.loads(json.dumps(curves))
     assert {p: p.stat().st_mtime_ns for p in files} == stamps
+    # the same synthetic clip in another folder (another checkout) is named by its synthesis record: read back
+    moved = tmp_path / "elsewhere" / "clip"
+    shutil.copytree(clip, moved)
+    assert sv.run_video_stress(dataclasses.replace(cfg, clip=moved), root, progress=False) == again
+    assert len(calls) == 3 and {p: p.stat().st_mtime_ns for p in files} == stamps
     # a changed setting recomputes that curve's points (the other curve's stay); the kept clean run is
     # complete, so it is rescored, not retrained; the work folders go once their points are written
     changed = sv.VideoStressConfig(clip=clip, curves=("video-dropped-frames",), quick=True, resolution=28)
