@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import statistics
+import textwrap
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
@@ -165,7 +166,7 @@ def chart_curves(curves: Sequence[dict], path: Path, title: str) -> None:
     names = list(dict.fromkeys(c["curve"] for c in curves))
     cols = min(4, len(names)) or 1
     rows = math.ceil(len(names) / cols) or 1
-    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.9 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.1 * rows), squeeze=False)
     for ax, name in zip(axes.flat, names):
         for c in (c for c in curves if c["curve"] == name):
             labels = [p["label"] for p in c["points"]]
@@ -178,7 +179,7 @@ def chart_curves(curves: Sequence[dict], path: Path, title: str) -> None:
             if c.get("reference_chamfer_cm"):
                 ax.axhline(BREAK_FACTOR * c["reference_chamfer_cm"], color=line.get_color(), ls="--", lw=0.8)
             ax.set_xticks(x, labels, fontsize=7, rotation=30)
-        ax.set_title(f"{name} ({c['unit']})" if c.get("unit") else name, fontsize=9)
+        ax.set_title(textwrap.fill(f"{name} ({c['unit']})" if c.get("unit") else name, 44), fontsize=8)
         ax.set_ylabel("Chamfer (cm)", fontsize=8)
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(names):]:
