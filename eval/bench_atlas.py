@@ -360,8 +360,11 @@ def _chart(points: list[dict], fronts: dict[str, list[int]], path: Path) -> None
                 marker = "o" if p["mode"] == "adaptive" else "s"
                 ax.scatter(p["seconds_median"], p["chamfer_cm"], c=color, marker=marker,
                            alpha=1.0 if p["pareto"] else 0.45, s=28)
-                if p["pareto"]:
-                    ax.annotate(_label(p), (p["seconds_median"], p["chamfer_cm"]), fontsize=7,
+                # video fronts are flat over resolution: name only their cheapest point
+                first = kind == "image" or fronts[method][:1] == [points.index(p)]
+                if p["pareto"] and first:
+                    label = _label(p) if kind == "image" else (p.get("setting") or f"{p['resolution']}³")
+                    ax.annotate(label, (p["seconds_median"], p["chamfer_cm"]), fontsize=7,
                                 xytext=(3, 3), textcoords="offset points")
             f = fronts[method]
             if f:
