@@ -6,8 +6,10 @@ Each (method, extraction resolution, CPU threads) is one ``recon bench digitize`
 its own process (so its peak memory is its own and ``OMP_NUM_THREADS`` sets its
 threads), adaptive on every view and, up to ``dense_max_resolution``, dense on every
 view too. Each video model given (``--video-models``, calibrated ``recon video``
-models: one per training budget or config) adds one ``recon bench video`` run per
-resolution: its mesh metrics and held-out PSNR. The runs' records stay under
+models: one per training budget or config) adds one ``recon bench video`` scoring
+run (held-out PSNR; the first model's also scores the visual hulls, which become
+points of their own) and one mesh-only run per resolution (its seconds are the
+meshing's, its memory that process's peak). The runs' records stay under
 ``OUTPUT_DIR/runs/`` and a finished run is not redone (the atlas resumes).
 
 Each point also says how much work went where the scene has nothing: the share of its
@@ -236,7 +238,6 @@ def _video_points(cfg: "BenchAtlasConfig", runs: Path) -> list[dict]:
 
 
 def run_bench_atlas(cmd: BenchAtlasConfig) -> int:
-
     from recon.io import check_output_files, prepare_output_folder, write_json
 
     cfg = cmd.resolved()

@@ -186,7 +186,8 @@ def run_bench_video(cmd: BenchVideoConfig) -> int:
               "model": {"config": getattr(getattr(rec.model, "cfg", None), "name", None), "step": rec.info.get("step"),
                         "train_seconds": rec.info.get("train_seconds")},
               "video": str(root), "train_views": train_views,
-              "held_out_views": held_out if cmd.renders else [], "hull_voxel_m": cmd.hull_voxel_m, "resolution": cmd.resolution,
+              "held_out_views": held_out if cmd.renders else [], "hull_voxel_m": cmd.hull_voxel_m,
+              "resolution": cmd.resolution,
               "summary": {**summary, "held_out_psnr": statistics.mean(psnr) if psnr else None}, "rows": rows}
     prepare_output_folder(cmd.output_dir)
     write_json(record, json_path, force=cmd.force)
